@@ -1,0 +1,1 @@
+"""swarmx agent package."""

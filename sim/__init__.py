@@ -1,0 +1,1 @@
+"""swarmx sim package."""

@@ -1,0 +1,1 @@
+"""swarmx transport package."""
