@@ -1,0 +1,118 @@
+"""Planner parameters: one typed place, with the paper's defaults (AMSwarmX Sec. III / AMSwarm)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from agent.errors import PlannerInputError
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    # Trajectory representation (Bernstein polynomial per axis).
+    degree: int = 10  # n
+    num_samples: int = 40  # K
+    horizon_s: float = 3.0  # T
+    replan_period_s: float = 0.075  # dt between planning ticks
+
+    # Cost.
+    goal_samples: int = 10  # kappa: goal cost on the last kappa samples
+    w_goal: float = 5000.0
+    w_goal_near: float = 1e5  # raised goal weight within `near_goal_m` of the final goal
+    near_goal_m: float = 1.0
+    w_smooth: float = 150.0  # jerk
+
+    # Dynamic limits.
+    v_max: float = 1.5  # m/s
+    f_min_g: float = 0.3  # thrust lower bound in g:  ||a + g e_z|| >= f_min_g * g
+    f_max_g: float = 1.5  # thrust upper bound in g
+
+    # Inter-agent ellipsoid: semi-axes (2 s + buffer) per axis around each neighbour.
+    ellipsoid_semi_axes: tuple[float, float, float] = (0.27, 0.27, 0.47)
+    neighbour_cull_m: float = 2.5  # neighbours farther than this (time-aligned, in ellipsoid metric units
+    # scaled by the x semi-axis) from our previous plan are left out of the constraint set
+
+    # Static obstacles.
+    drone_radius: float = 0.1
+    obstacle_margin: float = 0.05  # extra clearance added to the radius for ray casting d*
+
+    # Augmented-Lagrangian alternating minimisation.
+    max_iterations: int = 200
+    residual_threshold: float = 0.005
+    rho_init: float = 1.0
+    rho_growth: float = 1.3
+    rho_relax: float = 1.0  # factor applied when a group's residual is under threshold (1: keep)
+    rho_max: float = 1e5
+    # Verification tolerances for the finished plan (absolute, in each constraint's units).
+    tol_speed: float = 0.02
+    tol_thrust: float = 0.05
+    tol_ellipsoid: float = 0.01
+    tol_obstacle: float = 0.01
+    tol_bounds: float = 0.01
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.degree < 3:
+            problems.append(f"degree must be >= 3 (got {self.degree})")
+        if self.num_samples < 2:
+            problems.append(f"num_samples must be >= 2 (got {self.num_samples})")
+        if not (self.horizon_s > 0 and math.isfinite(self.horizon_s)):
+            problems.append(f"horizon_s must be a positive finite number (got {self.horizon_s})")
+        if not (self.replan_period_s > 0 and math.isfinite(self.replan_period_s)):
+            problems.append(f"replan_period_s must be positive (got {self.replan_period_s})")
+        if not 1 <= self.goal_samples <= self.num_samples:
+            problems.append(f"goal_samples must be in [1, num_samples] (got {self.goal_samples})")
+        if not self.v_max > 0:
+            problems.append(f"v_max must be positive (got {self.v_max})")
+        if not 0 <= self.f_min_g < 1 < self.f_max_g:
+            problems.append(f"need 0 <= f_min_g < 1 < f_max_g (got {self.f_min_g}, {self.f_max_g})")
+        if len(self.ellipsoid_semi_axes) != 3 or min(self.ellipsoid_semi_axes) <= 0:
+            problems.append(f"ellipsoid_semi_axes must be three positive numbers (got {self.ellipsoid_semi_axes})")
+        if self.drone_radius < 0 or self.obstacle_margin < 0:
+            problems.append("drone_radius and obstacle_margin must be >= 0")
+        if self.max_iterations < 1:
+            problems.append(f"max_iterations must be >= 1 (got {self.max_iterations})")
+        for name in ("w_goal", "w_goal_near", "w_smooth", "rho_init", "rho_max", "residual_threshold"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                problems.append(f"{name} must be a positive finite number (got {v})")
+        if self.rho_growth < 1:
+            problems.append(f"rho_growth must be >= 1 (got {self.rho_growth})")
+        if not 0 < self.rho_relax <= 1:
+            problems.append(f"rho_relax must be in (0, 1] (got {self.rho_relax})")
+        if problems:
+            raise PlannerInputError("invalid planner parameters: " + "; ".join(problems))
+
+    @property
+    def gravity(self) -> float:
+        return GRAVITY
+
+    @property
+    def clearance_radius(self) -> float:
+        """Radius used for ray casts and visibility: drone radius plus margin."""
+        return self.drone_radius + self.obstacle_margin
+
+    @classmethod
+    def from_dict(cls, overrides: dict[str, Any] | None) -> PlannerParams:
+        """Build from a scenario's `planner:` mapping; unknown keys are an error naming them."""
+        overrides = dict(overrides or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise PlannerInputError(f"unknown planner parameter(s): {', '.join(unknown)}")
+        if "ellipsoid_semi_axes" in overrides:
+            overrides["ellipsoid_semi_axes"] = tuple(float(x) for x in overrides["ellipsoid_semi_axes"])
+        try:
+            return cls(**overrides)
+        except TypeError as exc:  # wrong value types
+            raise PlannerInputError(f"invalid planner parameters: {exc}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["ellipsoid_semi_axes"] = list(self.ellipsoid_semi_axes)
+        return d
