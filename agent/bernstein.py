@@ -16,9 +16,9 @@ Array = NDArray[np.float64]
 
 
 def bernstein_basis(n: int, s: Array, deriv: int = 0) -> Array:
-    """Matrix B[k, i] = d^deriv/ds^deriv B_{i,n}(s_k), shape (len(s), n+1)."""
+    """Array B[..., i] = d^deriv/ds^deriv B_{i,n}(s), shape s.shape + (n+1,); s of any shape."""
     s = np.asarray(s, dtype=np.float64)
-    out = np.zeros((s.size, n + 1))
+    out = np.zeros(s.shape + (n + 1,))
     if deriv > n:
         return out
     m = n - deriv
@@ -26,10 +26,13 @@ def bernstein_basis(n: int, s: Array, deriv: int = 0) -> Array:
     scale = 1.0
     for q in range(deriv):
         scale *= n - q
-    low = np.stack([comb(m, i) * s**i * (1.0 - s) ** (m - i) for i in range(m + 1)], axis=1)
+    i = np.arange(m + 1)
+    binom = np.array([comb(m, k) for k in range(m + 1)], dtype=np.float64)
+    ss = s[..., None]
+    low = binom * ss**i * (1.0 - ss) ** (m - i)
     for j in range(deriv + 1):
         coef = scale * (-1) ** (deriv - j) * comb(deriv, j)
-        out[:, j : j + m + 1] += coef * low
+        out[..., j : j + m + 1] += coef * low
     return out
 
 

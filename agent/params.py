@@ -44,6 +44,7 @@ class PlannerParams:
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200
     residual_threshold: float = 0.005
+    dual_threshold: float = 0.01  # max change of the polar variables between iterations at convergence
     rho_init: float = 1.0
     rho_growth: float = 1.3
     rho_relax: float = 1.0  # factor applied when a group's residual is under threshold (1: keep)

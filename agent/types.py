@@ -66,10 +66,11 @@ class PlanStatus(StrEnum):
     UNCONVERGED = "unconverged"  # hit the iteration limit, but verified against every constraint
     FALLBACK_PREVIOUS = "fallback_previous"  # solve failed verification: previous plan, shifted in time
     FALLBACK_BRAKE = "fallback_brake"  # solve failed and no usable previous plan: braking plan
+    INFEASIBLE = "infeasible"  # nothing verified: the least-violating candidate, flagged
 
     @property
     def is_fallback(self) -> bool:
-        return self in (PlanStatus.FALLBACK_PREVIOUS, PlanStatus.FALLBACK_BRAKE)
+        return self in (PlanStatus.FALLBACK_PREVIOUS, PlanStatus.FALLBACK_BRAKE, PlanStatus.INFEASIBLE)
 
 
 @dataclass(frozen=True)

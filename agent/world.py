@@ -119,12 +119,12 @@ class AnalyticWorld:
     def clearance(self, origin: Array, directions: Array, max_range: Array | float, radius: float) -> Array:
         dirs = np.atleast_2d(np.asarray(directions, dtype=np.float64))
         n = dirs.shape[0]
+        if self._box_lo.size == 0 and self._sph_r.size == 0:
+            return np.array(np.broadcast_to(max_range, (n,)), dtype=np.float64)
         o = np.broadcast_to(np.asarray(origin, dtype=np.float64), (n, 3))
         rng = np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy()
         t = np.zeros(n)
         active = np.ones(n, dtype=bool)
-        if self._box_lo.size == 0 and self._sph_r.size == 0:
-            return rng
         d0 = self.distance(o) - radius
         blocked = d0 < 0.0
         t[blocked] = 0.0

@@ -1,0 +1,401 @@
+"""The AMSwarmX per-drone trajectory planner: augmented-Lagrangian alternating minimisation (AM).
+
+Decision variables are the Bernstein coefficients of the trajectory, per axis. The first three coefficients are
+fixed by the current position, velocity and acceleration (exact equality constraints), the remaining
+m = n - 2 per axis are free: X (m, 3). Every sampled quantity is affine in X: q_k = A_k X + o_k.
+
+Each quadratic constraint is written in polar form (AMSwarm, AMSwarmX Sec. III):
+
+    velocity     v_k            = d_v  w(alpha, beta),   0      <= d_v <= v_max
+    thrust       a_k + g e_z    = d_a  w(alpha, beta),   f_min  <= d_a <= f_max
+    inter-agent  p_k - xi_jk    = d_ij S w(alpha, beta), 1      <= d_ij            (S = diag of semi-axes)
+    obstacles    p_k - p_r      = d_o  w(alpha, beta),   0      <= d_o <= d*(alpha, beta)
+    bounds       lo + r <= p_k <= hi - r
+
+with w(alpha, beta) = (cos alpha sin beta, sin alpha sin beta, cos beta). For fixed X the angles and lengths
+have closed forms (step 1 and 2 of the paper: the angles of the current point, the length clipped to its
+interval), for fixed angles and lengths X solves a linear system (step 3), then multipliers and penalties are
+updated (step 4). Steps 1-2 together are the projection of (A X + o + lambda / rho) onto the constraint set.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg.lapack import dposv
+
+from agent import bernstein
+from agent.errors import PlannerInputError
+from agent.params import PlannerParams
+from agent.types import DroneState, Guidance, Neighbour, Plan, PlanStatus, Trajectory
+from agent.world import World
+
+Array = NDArray[np.float64]
+
+GROUPS = ("velocity", "thrust", "obstacle", "inter_agent")
+_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class _Basis:
+    """Everything about the trajectory representation that depends only on (n, K, T)."""
+
+    n: int
+    tau: Array  # (K,) sample times relative to t0
+    W: Array  # (K, n+1) position basis at samples
+    Wd: Array
+    Wdd: Array
+    Wddd: Array
+    free_pos: Array  # (K-1, m) free-coefficient blocks, rows k >= 1
+    free_vel: Array
+    free_acc: Array
+    stack_free: Array  # (3(K-1), m): [position; velocity; acceleration] rows k >= 1
+    gram_pos: Array  # (m, m) = free_pos' free_pos
+    gram_vel: Array
+    gram_acc: Array
+    gram_jerk: Array  # jerk Gram over all samples
+    jerk_fix: Array  # (m, 3) coupling of jerk cost to the fixed coefficients: J_f' J_fix
+    pinv_pos: Array  # (m, K-1) least squares from positions (rows k >= 1) to free coefficients
+    brake_solve: Array  # (m, m) inverse of the braking-plan system
+
+
+@lru_cache(maxsize=16)
+def _basis(n: int, num_samples: int, horizon: float) -> _Basis:
+    W, Wd, Wdd, Wddd = bernstein.sample_matrices(n, num_samples, horizon)
+    fp, fv, fa = W[1:, 3:], Wd[1:, 3:], Wdd[1:, 3:]
+    jf = Wddd[:, 3:]
+    brake = fv.T @ fv + 1e-3 * (jf.T @ jf)
+    return _Basis(
+        n=n,
+        tau=np.linspace(0.0, horizon, num_samples),
+        W=W,
+        Wd=Wd,
+        Wdd=Wdd,
+        Wddd=Wddd,
+        free_pos=fp,
+        free_vel=fv,
+        free_acc=fa,
+        stack_free=np.vstack([fp, fv, fa]),
+        gram_pos=fp.T @ fp,
+        gram_vel=fv.T @ fv,
+        gram_acc=fa.T @ fa,
+        gram_jerk=jf.T @ jf,
+        jerk_fix=jf.T @ Wddd[:, :3],
+        pinv_pos=np.linalg.pinv(fp),
+        brake_solve=np.linalg.inv(brake),
+    )
+
+
+def sample_neighbours(neighbours: Sequence[Neighbour], times: Array) -> Array:
+    """Positions (N, K, 3) of every neighbour trajectory at absolute `times` (held beyond their horizon)."""
+    if not neighbours:
+        return np.zeros((0, times.size, 3))
+    out = np.empty((len(neighbours), times.size, 3))
+    by_degree: dict[int, list[int]] = {}
+    for j, nb in enumerate(neighbours):
+        by_degree.setdefault(nb.trajectory.coeffs.shape[0] - 1, []).append(j)
+    for deg, idx in by_degree.items():
+        t0 = np.array([neighbours[j].trajectory.t0 for j in idx])
+        hz = np.array([neighbours[j].trajectory.horizon for j in idx])
+        s = np.clip((times[None, :] - t0[:, None]) / hz[:, None], 0.0, 1.0)
+        basis = bernstein.bernstein_basis(deg, s)  # (N, K, deg+1)
+        coeffs = np.stack([neighbours[j].trajectory.coeffs for j in idx])  # (N, deg+1, 3)
+        out[idx] = np.einsum("nki,nid->nkd", basis, coeffs)
+    return out
+
+
+@dataclass(frozen=True)
+class Verification:
+    ok: bool
+    worst: float  # largest constraint violation beyond tolerance, in the constraint's units (0 if ok)
+    reasons: tuple[str, ...]
+
+
+def verify(
+    positions: Array,
+    velocities: Array,
+    accelerations: Array,
+    neighbour_positions: Array,
+    world: World,
+    params: PlannerParams,
+) -> Verification:
+    """Check a sampled trajectory against every constraint, exactly (not through the polar variables).
+
+    Sample 0 is the current state and is not checked. Where the current state already violates the planner's
+    (buffered) ellipsoid or obstacle clearance, the plan must not make it worse than it is now.
+    """
+    g = params.gravity
+    reasons: list[str] = []
+    worst = 0.0
+    p, v, a = positions[1:], velocities[1:], accelerations[1:]
+    speed = np.linalg.norm(v, axis=1).max(initial=0.0)
+    if speed > params.v_max + params.tol_speed:
+        reasons.append(f"speed {speed:.3f} > {params.v_max}")
+        worst = max(worst, speed - params.v_max)
+    thrust = np.linalg.norm(a + np.array([0.0, 0.0, g]), axis=1)
+    f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
+    if thrust.size and (thrust.max() > f_hi + params.tol_thrust or thrust.min() < f_lo - params.tol_thrust):
+        reasons.append(f"thrust in [{thrust.min():.2f}, {thrust.max():.2f}] outside [{f_lo:.2f}, {f_hi:.2f}]")
+        worst = max(worst, thrust.max() - f_hi, f_lo - thrust.min())
+    if neighbour_positions.shape[0]:
+        semi = np.asarray(params.ellipsoid_semi_axes)
+        metric = np.linalg.norm((positions[None] - neighbour_positions) / semi, axis=2)  # (N, K)
+        floor = np.minimum(1.0, metric[:, :1]) - params.tol_ellipsoid
+        short = (floor - metric[:, 1:]).max()
+        if short > 0:
+            reasons.append(f"ellipsoid metric {metric[:, 1:].min():.3f} < 1")
+            worst = max(worst, float(short))
+    dist = world.distance(positions)
+    floor_o = min(params.drone_radius, float(dist[0])) - params.tol_obstacle
+    if dist[1:].size and dist[1:].min() < floor_o:
+        reasons.append(f"obstacle distance {dist[1:].min():.3f} < {params.drone_radius}")
+        worst = max(worst, floor_o - float(dist[1:].min()))
+    lo, hi = world.bounds
+    r = params.drone_radius
+    out = np.maximum((lo + r) - p, p - (hi - r)).max(initial=-np.inf)
+    if out > params.tol_bounds:
+        reasons.append(f"outside bounds by {out:.3f}")
+        worst = max(worst, float(out))
+    return Verification(ok=not reasons, worst=worst, reasons=tuple(reasons))
+
+
+def _validate_inputs(
+    state: DroneState, guidance: Guidance, neighbours: Sequence[Neighbour], world: World, params: PlannerParams
+) -> None:
+    if not isinstance(state, DroneState):
+        raise PlannerInputError(f"state must be a DroneState (got {type(state).__name__})")
+    if not isinstance(guidance, Guidance):
+        raise PlannerInputError(f"guidance must be a Guidance (got {type(guidance).__name__})")
+    lo, hi = world.bounds
+    for name, point in (("goal", guidance.goal), ("final goal", guidance.final_goal)):
+        if np.any(point < lo) or np.any(point > hi):
+            raise PlannerInputError(f"{name} {point.tolist()} is outside the world bounds {lo.tolist()}..{hi.tolist()}")
+    ids = [nb.id for nb in neighbours]
+    if len(set(ids)) != len(ids):
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        raise PlannerInputError(f"duplicate neighbour ids: {', '.join(dup)}")
+    for nb in neighbours:
+        if not isinstance(nb, Neighbour):
+            raise PlannerInputError(f"neighbours must be Neighbour objects (got {type(nb).__name__})")
+
+
+def plan(
+    state: DroneState,
+    guidance: Guidance,
+    neighbours: Sequence[Neighbour],
+    world: World,
+    params: PlannerParams,
+    previous: Plan | None = None,
+) -> Plan:
+    """Plan a trajectory from `state` towards `guidance` around `neighbours` and the static `world`.
+
+    A pure function of its inputs. The returned plan always starts exactly at the current state. It is `ok`
+    only when AM converged and the result verifies against every constraint; otherwise see `PlanStatus`.
+    """
+    t_start = time.perf_counter()
+    _validate_inputs(state, guidance, neighbours, world, params)
+    n, K, T = params.degree, params.num_samples, params.horizon_s
+    B = _basis(n, K, T)
+    g = params.gravity
+    times = state.t + B.tau
+
+    c_fix = bernstein.initial_coefficients(n, T, state.p, state.v, state.a)  # (3, 3) exact initial conditions
+    pos_fix = B.W[1:, :3] @ c_fix  # (K-1, 3) contribution of the fixed coefficients, rows k >= 1
+    vel_fix = B.Wd[1:, :3] @ c_fix
+    acc_fix = B.Wdd[1:, :3] @ c_fix
+    acc_fix_g = acc_fix + np.array([0.0, 0.0, g])  # thrust quantity a + g e_z (g kept in the z target)
+
+    # Previous plan sampled at this horizon's times: warm start, culling and fallback.
+    prev_pos = previous.trajectory.position(times) if previous is not None else None
+
+    # Neighbours: sample their shared trajectories at our times; keep only those that can come near.
+    xi_all = sample_neighbours(neighbours, times)  # (N, K, 3)
+    if xi_all.shape[0]:
+        own = prev_pos if prev_pos is not None else np.broadcast_to(state.p, (K, 3))
+        near = np.linalg.norm(xi_all - own[None], axis=2).min(axis=1) < params.neighbour_cull_m
+        near |= np.linalg.norm(xi_all[:, 0] - state.p, axis=1) < params.neighbour_cull_m
+        xi = xi_all[near][:, 1:]  # (N', K-1, 3)
+    else:
+        xi = xi_all[:, 1:]
+    n_nb = xi.shape[0]
+    semi = np.asarray(params.ellipsoid_semi_axes)
+
+    # Cost: goal on the last kappa samples + jerk smoothness.
+    w_goal = params.w_goal_near if np.linalg.norm(state.p - guidance.final_goal) < params.near_goal_m else params.w_goal
+    kap = params.goal_samples
+    goal_rows = B.free_pos[-kap:]
+    q_cost = w_goal * goal_rows.T @ goal_rows + params.w_smooth * B.gram_jerk
+    l_cost = w_goal * goal_rows.T @ (guidance.goal - pos_fix[-kap:]) - params.w_smooth * B.jerk_fix @ c_fix
+
+    f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
+    radius = params.clearance_radius
+    # Workspace bounds shrunk by the drone radius: folded into the obstacle clearance (the star-shaped region
+    # around the attractor is cut by the box), so no separate constraint group is needed.
+    lo, hi = world.bounds
+    box_lo, box_hi = lo + params.drone_radius, hi - params.drone_radius
+    p_r = np.minimum(np.maximum(guidance.attractor, box_lo), box_hi)
+    # The attractor must be free for its region to exist; if it is not (bad guidance), the drone's own position
+    # is the centre of the free region.
+    if world.distance(p_r[None])[0] < radius:
+        p_r = state.p.copy()
+
+    # Warm start: least-squares fit of the previous plan, or hold position.
+    if prev_pos is not None:
+        X = B.pinv_pos @ (prev_pos[1:] - pos_fix)
+    else:
+        X = B.pinv_pos @ (np.broadcast_to(state.p, (K - 1, 3)) - pos_fix)
+
+    # All polar constraint rows stacked: value_r = M_r X + O_r, projected onto {C_r + S_r d w : lo_r <= d <= hi_r}.
+    # Row blocks: velocity | thrust | obstacle | inter-agent (one block of K-1 rows per neighbour).
+    k1 = K - 1
+    M = np.vstack([B.free_vel, B.free_acc] + [B.free_pos] * (1 + n_nb))
+    MT = np.ascontiguousarray(M.T)
+    O = np.vstack([vel_fix, acc_fix_g] + [pos_fix] * (1 + n_nb))
+    C = np.vstack([np.zeros((2 * k1, 3)), np.broadcast_to(p_r, (k1, 3)), xi.reshape(-1, 3)])
+    S = np.ones_like(C)
+    S[3 * k1 :] = semi
+    inv_S = 1.0 / S
+    lo_r = np.concatenate([np.zeros(k1), np.full(k1, f_lo), np.zeros(k1), np.ones(n_nb * k1)])
+    hi_r = np.concatenate([np.full(k1, params.v_max), np.full(k1, f_hi), np.zeros(k1), np.full(n_nb * k1, np.inf)])
+    obs = slice(2 * k1, 3 * k1)
+    n_groups = 4 if n_nb else 3
+    starts = np.arange(n_groups) * k1  # reduceat offsets of the groups velocity, thrust, obstacle, inter-agent
+    group_of_row = np.repeat(np.arange(n_groups), [k1, k1, k1, n_nb * k1][:n_groups])
+    m = B.free_pos.shape[1]
+    grams = np.stack([B.gram_vel, B.gram_acc, B.gram_pos, n_nb * B.gram_pos][:n_groups]).reshape(n_groups, m * m)
+    rho = np.full(n_groups, params.rho_init)
+    rho_r = rho[group_of_row][:, None]
+    u = np.zeros_like(O)  # scaled multipliers lambda / rho
+    res = np.zeros(n_groups)
+    converged = False
+    iterations = 0
+    thr = params.residual_threshold
+    z_prev = O
+
+    for it in range(params.max_iterations):
+        iterations = it + 1
+        Y = M @ X + O
+
+        # Steps 1-2: angles (direction of q) and lengths (|q| clipped) -> projection z of Y + lambda / rho.
+        q = (Y + u - C) * inv_S
+        nq = np.sqrt(np.einsum("ij,ij->i", q, q))
+        direction = q / np.maximum(nq, _EPS)[:, None]
+        # Obstacle rows: d* is the ray-cast clearance from the attractor along the sample's direction.
+        hi_r[obs] = _clearance_in_box(world, p_r, direction[obs], nq[obs], radius, box_lo, box_hi)
+        z = C + S * direction * np.minimum(np.maximum(nq, lo_r), hi_r)[:, None]
+
+        # Step 4: residuals, multipliers, penalties. Stop when every group is primal feasible (residual under
+        # threshold) and its polar variables have settled (dual residual: change of z since the last iteration).
+        e = Y - z
+        res = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", e, e), starts))
+        if it > 0 and res.max() < thr:
+            dz = z - z_prev
+            if np.einsum("ij,ij->i", dz, dz).max() < params.dual_threshold**2:
+                converged = True
+                break
+        z_prev = z
+        u += e
+        grow = res > thr
+        new_rho = np.where(grow, np.minimum(rho * params.rho_growth, params.rho_max),
+                           np.maximum(rho * params.rho_relax, params.rho_init))
+        if not np.array_equal(new_rho, rho):
+            new_rho_r = new_rho[group_of_row][:, None]
+            u *= rho_r / new_rho_r  # keep lambda = rho * u unchanged
+            rho, rho_r = new_rho, new_rho_r
+
+        # Step 3: coefficients from (Q_cost + sum_g rho_g A_g'A_g) X = l_cost + sum_g rho_g A_g'(z_g - o_g - u_g).
+        Q = q_cost + (rho @ grams).reshape(m, m)
+        rhs = l_cost + MT @ (rho_r * (z - O - u))
+        _, X, info = dposv(Q, rhs)  # Q is symmetric positive definite (jerk cost + penalties)
+        if info != 0:
+            X = np.linalg.lstsq(Q, rhs, rcond=None)[0]
+
+    residual = {"velocity": float(res[0]), "thrust": float(res[1]), "obstacle": float(res[2]),
+                "inter_agent": float(res[3]) if n_nb else 0.0}
+    coeffs = np.vstack([c_fix, X])
+    candidate = Trajectory(coeffs=coeffs, t0=state.t, horizon=T)
+    positions = B.W @ coeffs
+    check = verify(positions, B.Wd @ coeffs, B.Wdd @ coeffs, xi_all, world, params)
+    status = PlanStatus.OK if converged else PlanStatus.UNCONVERGED
+    message = ""
+    if not check.ok:
+        candidate, positions, status, message = _fallback(state, times, B, c_fix, previous, xi_all, world, params, check)
+
+    return Plan(
+        trajectory=candidate,
+        positions=positions,
+        status=status,
+        iterations=iterations,
+        residuals=dict(residual),
+        solve_time_ms=(time.perf_counter() - t_start) * 1e3,
+        neighbours_used=n_nb,
+        message=message,
+    )
+
+
+def _clearance_in_box(
+    world: World, origin: Array, directions: Array, max_range: Array, radius: float, box_lo: Array, box_hi: Array
+) -> Array:
+    """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi] (origin inside)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_face = np.where(directions > 0, (box_hi - origin) / directions, (box_lo - origin) / directions)
+    t_box = np.nan_to_num(t_face, nan=np.inf, posinf=np.inf, neginf=np.inf).min(axis=1)
+    t_max = np.minimum(max_range, np.maximum(t_box, 0.0))
+    return world.clearance(origin, directions, t_max, radius)
+
+
+def braking_trajectory(state: DroneState, params: PlannerParams) -> Trajectory:
+    """A smooth plan from the current state that brings the drone to rest as fast as smoothness allows."""
+    n, K, T = params.degree, params.num_samples, params.horizon_s
+    B = _basis(n, K, T)
+    c_fix = bernstein.initial_coefficients(n, T, state.p, state.v, state.a)
+    vel_fix = B.Wd[1:, :3] @ c_fix
+    jerk_fix = B.Wddd[:, :3] @ c_fix
+    rhs = -(B.free_vel.T @ vel_fix) - 1e-3 * (B.Wddd[:, 3:].T @ jerk_fix)
+    X = B.brake_solve @ rhs
+    return Trajectory(coeffs=np.vstack([c_fix, X]), t0=state.t, horizon=T)
+
+
+def _fallback(
+    state: DroneState,
+    times: Array,
+    B: _Basis,
+    c_fix: Array,
+    previous: Plan | None,
+    xi_all: Array,
+    world: World,
+    params: PlannerParams,
+    failed: Verification,
+) -> tuple[Trajectory, Array, PlanStatus, str]:
+    """The best safe alternative to a plan that failed verification: previous plan shifted, or braking."""
+    options: list[tuple[Trajectory, Array, PlanStatus, Verification]] = []
+    if previous is not None:
+        tr = previous.trajectory
+        pos = tr.position(times)
+        # The previous plan is only usable if it continues from where the drone is now.
+        if np.linalg.norm(pos[0] - state.p) < 1e-6 and np.linalg.norm(tr.velocity(times[:1])[0] - state.v) < 1e-6:
+            ver = verify(pos, tr.velocity(times), tr.acceleration(times), xi_all, world, params)
+            options.append((tr, pos, PlanStatus.FALLBACK_PREVIOUS, ver))
+    brake = braking_trajectory(state, params)
+    bpos = B.W @ brake.coeffs
+    bver = verify(bpos, B.Wd @ brake.coeffs, B.Wdd @ brake.coeffs, xi_all, world, params)
+    options.append((brake, bpos, PlanStatus.FALLBACK_BRAKE, bver))
+    why = "; ".join(failed.reasons)
+    for tr, pos, status, ver in options:
+        if ver.ok:
+            return tr, pos, status, f"solve failed verification ({why})"
+    tr, pos, _, ver = min(options, key=lambda o: o[3].worst)
+    return tr, pos, PlanStatus.INFEASIBLE, f"no candidate verified ({why}; best fallback: {'; '.join(ver.reasons)})"
+
+
+def min_ellipsoid_metric(positions: Array, neighbour_positions: Array, semi_axes: Sequence[float]) -> float:
+    """Smallest ||S^-1 (p_k - xi_jk)|| over samples and neighbours (inf without neighbours)."""
+    if neighbour_positions.shape[0] == 0:
+        return math.inf
+    return float(np.linalg.norm((positions[None] - neighbour_positions) / np.asarray(semi_axes), axis=2).min())
