@@ -1,0 +1,396 @@
+"""The simulator: executes the drones' plans, checks safety strictly, tracks arrivals and run statistics.
+
+Transport-free and deterministic: the caller (the sim process, a test, a benchmark) feeds plans with
+`set_plan`, advances one planning period with `step`, and reads `states`, the step reports and `summary`.
+
+Time model. The simulator is at time t = k * dt. A plan set with `set_plan` is flown from the current time on
+(in lockstep: the tick-k plans are set, then `step` flies them to t_{k+1}). `step` integrates `substeps`
+sub-steps of dt / substeps; every sub-step sample is checked (`sim.checks`), so collisions between planning
+ticks are not missed. A drone without a plan hovers where it is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.types import DroneState, PlanStatus, Trajectory
+from agent.world import World
+from sim.checks import CollisionEvent, CollisionKind, SafetyMonitor, SafetyParams, first_within
+from sim.dynamics import DynamicsModel, PointMassParams, evaluate_plans, point_mass_step
+
+Array = NDArray[np.float64]
+
+DEFAULT_DT = 0.075  # s, the planning period
+DEFAULT_SUBSTEPS = 5  # integration (and checking) sub-steps per planning period
+_TIME_EPS = 1e-9  # s, tolerance when comparing accumulated sim time to the time limit
+
+
+def _vec3(name: str, value: object) -> Array:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a finite 3-vector (got {value!r})")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class DroneSpec:
+    """One drone of a run: its id, start position and (first) goal."""
+
+    id: str
+    start: Array
+    goal: Array
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _vec3(f"start of {self.id}", self.start))
+        object.__setattr__(self, "goal", _vec3(f"goal of {self.id}", self.goal))
+
+
+class FaultKind(StrEnum):
+    """Transport / lockstep faults the caller reports; they end up in the results' `faults`."""
+
+    DROPPED = "dropped"
+    DELAYED = "delayed"
+    REJECTED = "rejected_messages"
+    DEADLINE_MISS = "deadline_misses"
+
+
+@dataclass(frozen=True)
+class ArrivalEvent:
+    id: str
+    t: float
+    mission_step: int
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What happened during one planning period."""
+
+    k: int  # tick index after the step
+    t: float  # sim time after the step
+    collisions: tuple[CollisionEvent, ...]  # episodes that began during the step
+    arrivals: tuple[ArrivalEvent, ...]
+    mission_step: int  # current mission step after the step (advanced when everyone arrived)
+    done: bool
+
+
+@dataclass(frozen=True)
+class DroneSummary:
+    id: str
+    reached: bool  # reached the goal of the last mission step within the time limit
+    arrival_time_s: float | None  # first time within the arrival radius of the last goal
+    arrival_times_s: tuple[float | None, ...]  # one per mission step
+    path_length_m: float
+    solve_ms: tuple[float, ...]
+    infeasible_plans: int
+    plans: int
+    removed_at_s: float | None
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Everything the results file needs, read from a simulator."""
+
+    t: float
+    k: int
+    time_limit_s: float | None
+    dynamics: DynamicsModel
+    drones: tuple[DroneSummary, ...]
+    collision_counts: Mapping[CollisionKind, int]
+    collision_events: tuple[CollisionEvent, ...]
+    min_inter_agent_ellipsoid: float | None
+    min_inter_agent_distance_m: float | None
+    min_obstacle_distance_m: float | None
+    faults: Mapping[FaultKind, int]
+    mission_steps: int
+    mission_time_s: float | None  # time the last drone reached its last goal (None if not all did)
+
+    @property
+    def all_reached(self) -> bool:
+        return all(d.reached for d in self.drones)
+
+    @property
+    def collided(self) -> bool:
+        return any(self.collision_counts.values())
+
+    @property
+    def success(self) -> bool:
+        return self.all_reached and not self.collided
+
+
+@dataclass
+class _DroneRecord:
+    """Mutable per-drone book-keeping (internal)."""
+
+    goal: Array
+    hover: Array  # where a plan-less drone holds
+    plan: Trajectory | None = None
+    reached: bool = False
+    arrivals: list[float | None] = field(default_factory=lambda: [None])
+    path_length: float = 0.0
+    solve_ms: list[float] = field(default_factory=list)
+    infeasible: int = 0
+    plans: int = 0
+    removed_at: float | None = None
+
+
+class Simulator:
+    """Deterministic swarm simulator with strict safety checks at the integration rate."""
+
+    def __init__(
+        self,
+        world: World,
+        drones: Sequence[DroneSpec],
+        dynamics: DynamicsModel | str = DynamicsModel.PERFECT,
+        dt: float = DEFAULT_DT,
+        substeps: int = DEFAULT_SUBSTEPS,
+        safety: SafetyParams | None = None,
+        time_limit_s: float | None = None,
+        missions: Sequence[Mapping[str, object]] = (),
+        point_mass: PointMassParams | None = None,
+    ) -> None:
+        """`missions`: further goal sets ({id: goal}, drones left out keep theirs), flown in sequence: the
+        next one is set automatically at the end of the step in which every live drone reached its current
+        goal."""
+        if not drones:
+            raise ValueError("a simulation needs at least one drone")
+        if not (dt > 0 and substeps >= 1):
+            raise ValueError(f"need dt > 0 and substeps >= 1 (got {dt}, {substeps})")
+        ids = [d.id for d in drones]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"drone ids must be unique (got {ids})")
+        self.world = world
+        self.dynamics = DynamicsModel(dynamics)
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.safety = safety or SafetyParams()
+        self.point_mass = point_mass or PointMassParams()
+        self.time_limit_s = time_limit_s
+        self.ids = ids
+        self._index = {d: i for i, d in enumerate(ids)}
+        self._missions = [self._goal_map(m) for m in missions]
+        self.mission_step = 0
+        self.k = 0
+        self.t = 0.0
+        n = len(ids)
+        self._p = np.array([d.start for d in drones], dtype=np.float64)
+        self._v = np.zeros((n, 3))
+        self._a = np.zeros((n, 3))
+        self._rec = [_DroneRecord(goal=d.goal.copy(), hover=d.start.copy()) for d in drones]
+        self._faults: dict[FaultKind, int] = dict.fromkeys(FaultKind, 0)
+        self.monitor = SafetyMonitor(world, ids, self.safety)
+        times = np.array([self.t])
+        self.initial_collisions = tuple(self.monitor.observe(times, self._p[None], None))
+        self._update_arrivals(times, self._p[None])
+
+    # ------------------------------------------------------------------ queries
+
+    @property
+    def done(self) -> bool:
+        """Every live drone reached its goal of the last mission step, or the time limit is up."""
+        if self.time_limit_s is not None and self.t >= self.time_limit_s - _TIME_EPS:
+            return True
+        live = [r for r in self._rec if r.removed_at is None]
+        return not self._missions and all(r.reached for r in live)
+
+    def state(self, drone_id: str) -> DroneState:
+        i = self._idx(drone_id)
+        return DroneState(t=self.t, p=self._p[i], v=self._v[i], a=self._a[i])
+
+    def states(self) -> dict[str, DroneState]:
+        """Ground-truth state of every drone (removed ones included, at rest) at the current time."""
+        return {d: self.state(d) for d in self.ids}
+
+    def positions(self) -> Array:
+        """(N, 3) positions in `ids` order (a copy)."""
+        return self._p.copy()
+
+    def goal(self, drone_id: str) -> Array:
+        return self._rec[self._idx(drone_id)].goal.copy()
+
+    def goals(self) -> dict[str, Array]:
+        return {d: r.goal.copy() for d, r in zip(self.ids, self._rec, strict=True)}
+
+    def alive(self, drone_id: str) -> bool:
+        return self._rec[self._idx(drone_id)].removed_at is None
+
+    def live_ids(self) -> list[str]:
+        return [d for d, r in zip(self.ids, self._rec, strict=True) if r.removed_at is None]
+
+    def reached(self, drone_id: str) -> bool:
+        return self._rec[self._idx(drone_id)].reached
+
+    # ------------------------------------------------------------------ inputs
+
+    def set_plan(self, drone_id: str, plan: Trajectory) -> None:
+        """Fly `plan` from now on. Ignored for a removed drone."""
+        rec = self._rec[self._idx(drone_id)]
+        if rec.removed_at is None:
+            rec.plan = plan
+
+    def record_plan_stats(self, drone_id: str, solve_ms: float, status: PlanStatus | str) -> None:
+        """Record one planning result; fallback plans (the solve failed verification) count as infeasible."""
+        rec = self._rec[self._idx(drone_id)]
+        rec.plans += 1
+        if np.isfinite(solve_ms):
+            rec.solve_ms.append(float(solve_ms))
+        if PlanStatus(status).is_fallback:
+            rec.infeasible += 1
+
+    def record_fault(self, kind: FaultKind | str, count: int = 1) -> None:
+        self._faults[FaultKind(kind)] += int(count)
+
+    def set_goals(self, goals: Mapping[str, object]) -> None:
+        """Start a new mission step: the drones named get new goals (and must arrive again)."""
+        self._start_mission_step(self._goal_map(goals))
+
+    def remove(self, drone_id: str) -> None:
+        """A dead drone: it stays where it is, at rest, an obstacle the others are still checked against."""
+        i = self._idx(drone_id)
+        rec = self._rec[i]
+        if rec.removed_at is None:
+            rec.removed_at = self.t
+            rec.plan = None
+            self._v[i] = 0.0
+            self._a[i] = 0.0
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self) -> StepReport:
+        """Advance one planning period: integrate and check every sub-step; advance the mission if due."""
+        h = self.dt / self.substeps
+        times: Array = self.t + h * np.arange(1, self.substeps + 1, dtype=np.float64)
+        p, v, a = self._integrate(times, h)
+        previous = self._p
+        collisions = self.monitor.observe(times, p, previous)
+        path = np.concatenate([previous[None], p], axis=0)
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=2).sum(axis=0)
+        for rec, length in zip(self._rec, seg, strict=True):
+            rec.path_length += float(length)
+        self._p, self._v, self._a = p[-1].copy(), v[-1].copy(), a[-1].copy()
+        self.k += 1
+        self.t = self.k * self.dt
+        arrivals = self._update_arrivals(times, p)
+        if self._missions and all(r.reached for r in self._rec if r.removed_at is None):
+            self._start_mission_step(self._missions.pop(0))
+        return StepReport(self.k, self.t, tuple(collisions), tuple(arrivals), self.mission_step, self.done)
+
+    def run_plans(self, steps: int) -> list[StepReport]:
+        """Step `steps` times with the plans as they are (no replanning); for tests and replay."""
+        return [self.step() for _ in range(steps)]
+
+    def _integrate(self, times: Array, h: float) -> tuple[Array, Array, Array]:
+        """Sampled (S, N, 3) position, velocity, acceleration at the sub-step times."""
+        s, n = len(times), len(self.ids)
+        p_ref = np.broadcast_to(self._hover_points()[None], (s, n, 3)).copy()
+        v_ref = np.zeros((s, n, 3))
+        a_ref = np.zeros((s, n, 3))
+        flying = [i for i, r in enumerate(self._rec) if r.plan is not None]
+        if flying:
+            plans = [self._rec[i].plan for i in flying]
+            ref_times = (
+                times if self.dynamics is DynamicsModel.PERFECT else times - h
+            )  # ZOH at sub-step start
+            pp, vv, aa = evaluate_plans(plans, ref_times)  # type: ignore[arg-type]
+            p_ref[:, flying], v_ref[:, flying], a_ref[:, flying] = (
+                x.transpose(1, 0, 2) for x in (pp, vv, aa)
+            )
+        dead = np.array([r.removed_at is not None for r in self._rec])
+        if self.dynamics is DynamicsModel.PERFECT:
+            p, v, a = p_ref, v_ref, a_ref
+            hovering = np.array([r.plan is None for r in self._rec])
+            p[:, hovering] = self._p[hovering]
+        else:
+            p, v, a = np.empty((s, n, 3)), np.empty((s, n, 3)), np.empty((s, n, 3))
+            pk, vk = self._p, self._v
+            for j in range(s):
+                pk, vk, ak = point_mass_step(pk, vk, p_ref[j], v_ref[j], a_ref[j], h, self.point_mass)
+                p[j], v[j], a[j] = pk, vk, ak
+        p[:, dead], v[:, dead], a[:, dead] = self._p[dead], 0.0, 0.0
+        return p, v, a
+
+    def _hover_points(self) -> Array:
+        return np.array([r.hover for r in self._rec])
+
+    def _update_arrivals(self, times: Array, p: Array) -> list[ArrivalEvent]:
+        goals = np.array([r.goal for r in self._rec])
+        hit, first = first_within(times, p, goals, self.safety.arrival_radius)
+        events = []
+        for i, rec in enumerate(self._rec):
+            if hit[i] and not rec.reached:
+                rec.reached = True
+                rec.arrivals[-1] = float(first[i])
+                events.append(ArrivalEvent(self.ids[i], float(first[i]), self.mission_step))
+        return events
+
+    def _start_mission_step(self, goals: dict[str, Array]) -> None:
+        self.mission_step += 1
+        for i, rec in enumerate(self._rec):
+            new = goals.get(self.ids[i])
+            if new is not None and not np.array_equal(new, rec.goal):
+                rec.goal = new.copy()
+                rec.reached = False
+                rec.arrivals.append(None)
+            else:
+                rec.arrivals.append(rec.arrivals[-1])
+        self._update_arrivals(np.array([self.t]), self._p[None])
+
+    def _goal_map(self, goals: Mapping[str, object]) -> dict[str, Array]:
+        return {d: _vec3(f"goal of {d}", g) for d, g in goals.items() if self._idx(d) >= 0}
+
+    def _idx(self, drone_id: str) -> int:
+        try:
+            return self._index[drone_id]
+        except KeyError:
+            raise KeyError(f"unknown drone id {drone_id!r}") from None
+
+    # ------------------------------------------------------------------ results
+
+    def summary(self) -> RunSummary:
+        drones = []
+        for d, rec in zip(self.ids, self._rec, strict=True):
+            last = rec.arrivals[-1]
+            in_time = last is not None and (
+                self.time_limit_s is None or last <= self.time_limit_s + _TIME_EPS
+            )
+            reached = rec.reached and in_time and not self._missions
+            drones.append(
+                DroneSummary(
+                    id=d,
+                    reached=reached,
+                    arrival_time_s=last if reached else None,
+                    arrival_times_s=tuple(rec.arrivals),
+                    path_length_m=rec.path_length,
+                    solve_ms=tuple(rec.solve_ms),
+                    infeasible_plans=rec.infeasible,
+                    plans=rec.plans,
+                    removed_at_s=rec.removed_at,
+                )
+            )
+        all_reached = all(x.reached for x in drones)
+        mission_time = max(x.arrival_time_s or 0.0 for x in drones) if all_reached else None
+        m = self.monitor
+
+        def finite(x: float) -> float | None:
+            return x if np.isfinite(x) else None
+
+        return RunSummary(
+            t=self.t,
+            k=self.k,
+            time_limit_s=self.time_limit_s,
+            dynamics=self.dynamics,
+            drones=tuple(drones),
+            collision_counts=dict(m.counts),
+            collision_events=tuple(m.events),
+            min_inter_agent_ellipsoid=finite(m.min_ellipsoid),
+            min_inter_agent_distance_m=finite(m.min_distance),
+            min_obstacle_distance_m=finite(m.min_obstacle_distance),
+            faults=dict(self._faults),
+            mission_steps=self.mission_step + 1 + len(self._missions),
+            mission_time_s=mission_time,
+        )
