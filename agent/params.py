@@ -34,8 +34,8 @@ class PlannerParams:
 
     # Inter-agent ellipsoid: semi-axes (2 s + buffer) per axis around each neighbour.
     ellipsoid_semi_axes: tuple[float, float, float] = (0.27, 0.27, 0.47)
-    neighbour_cull_m: float = 2.5  # neighbours farther than this (time-aligned, in ellipsoid metric units
-    # scaled by the x semi-axis) from our previous plan are left out of the constraint set
+    ellipsoid_turn_deg: float = 10.0  # symmetry breaking: push out of a neighbour's ellipsoid turned right
+    ellipsoid_recovery: float = 0.2  # gamma: per-sample recovery rate when already inside an ellipsoid
 
     # Static obstacles.
     drone_radius: float = 0.1
@@ -43,16 +43,16 @@ class PlannerParams:
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200
+    multipliers: str = "coefficients"  # "coefficients" (AMSwarm: lambda in coefficient space) or "rows" (ADMM)
     residual_threshold: float = 0.005
-    dual_threshold: float = 0.01  # max change of the polar variables between iterations at convergence
-    rho_init: float = 1.0
-    rho_growth: float = 1.3
+    rho_init: float = 10.0
+    rho_growth: float = 1.6
     rho_relax: float = 1.0  # factor applied when a group's residual is under threshold (1: keep)
     rho_max: float = 1e5
     # Verification tolerances for the finished plan (absolute, in each constraint's units).
     tol_speed: float = 0.02
     tol_thrust: float = 0.05
-    tol_ellipsoid: float = 0.01
+    tol_ellipsoid: float = 0.02  # >= residual_threshold / min(semi-axis): what AM convergence guarantees
     tol_obstacle: float = 0.01
     tol_bounds: float = 0.01
 

@@ -40,6 +40,7 @@ Array = NDArray[np.float64]
 
 GROUPS = ("velocity", "thrust", "obstacle", "inter_agent")
 _EPS = 1e-12
+_TRACE: list | None = None  # debugging aid: set to a list to record (residuals, rho) per iteration
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,7 @@ def verify(
     if neighbour_positions.shape[0]:
         semi = np.asarray(params.ellipsoid_semi_axes)
         metric = np.linalg.norm((positions[None] - neighbour_positions) / semi, axis=2)  # (N, K)
-        floor = np.minimum(1.0, metric[:, :1]) - params.tol_ellipsoid
+        floor = ellipsoid_floor(positions[0], neighbour_positions, semi, params)[:, 1:] - params.tol_ellipsoid
         short = (floor - metric[:, 1:]).max()
         if short > 0:
             reasons.append(f"ellipsoid metric {metric[:, 1:].min():.3f} < 1")
@@ -163,6 +164,17 @@ def verify(
         reasons.append(f"outside bounds by {out:.3f}")
         worst = max(worst, float(out))
     return Verification(ok=not reasons, worst=worst, reasons=tuple(reasons))
+
+
+def ellipsoid_floor(p0: Array, neighbour_positions: Array, semi: Array, params: PlannerParams) -> Array:
+    """Lower bound (N, K) on the ellipsoid metric per neighbour and sample (1 unless already inside)."""
+    n, k = neighbour_positions.shape[:2]
+    if n == 0:
+        return np.ones((0, k))
+    m0 = np.linalg.norm((p0 - neighbour_positions[:, 0]) / semi, axis=1)
+    deficit = np.maximum(1.0 - m0, 0.0)
+    decay = (1.0 - params.ellipsoid_recovery) ** np.arange(k)
+    return 1.0 - deficit[:, None] * decay[None, :]
 
 
 def _validate_inputs(
@@ -214,17 +226,21 @@ def plan(
     # Previous plan sampled at this horizon's times: warm start, culling and fallback.
     prev_pos = previous.trajectory.position(times) if previous is not None else None
 
-    # Neighbours: sample their shared trajectories at our times; keep only those that can come near.
+    # Neighbours: sample their shared trajectories at our times. Only (neighbour, sample) pairs the drone can
+    # reach enter the inter-agent constraints: at time tau_k the drone is within v_max tau_k of where it is now,
+    # so a neighbour sample farther than that plus the largest semi-axis can never be violated (exact culling).
     xi_all = sample_neighbours(neighbours, times)  # (N, K, 3)
-    if xi_all.shape[0]:
-        own = prev_pos if prev_pos is not None else np.broadcast_to(state.p, (K, 3))
-        near = np.linalg.norm(xi_all - own[None], axis=2).min(axis=1) < params.neighbour_cull_m
-        near |= np.linalg.norm(xi_all[:, 0] - state.p, axis=1) < params.neighbour_cull_m
-        xi = xi_all[near][:, 1:]  # (N', K-1, 3)
-    else:
-        xi = xi_all[:, 1:]
-    n_nb = xi.shape[0]
     semi = np.asarray(params.ellipsoid_semi_axes)
+    # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
+    # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
+    # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
+    nb_floor = ellipsoid_floor(state.p, xi_all, semi, params)  # (N, K)
+    reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi.max()
+    rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1)
+    nb_j, nb_k = np.nonzero(rows)
+    xi = xi_all[:, 1:][nb_j, nb_k]  # (R, 3) neighbour positions of the kept rows
+    n_rows_nb = xi.shape[0]
+    n_nb = int(rows.any(axis=1).sum())
 
     # Cost: goal on the last kappa samples + jerk smoothness.
     w_goal = params.w_goal_near if np.linalg.norm(state.p - guidance.final_goal) < params.near_goal_m else params.w_goal
@@ -254,70 +270,90 @@ def plan(
     # All polar constraint rows stacked: value_r = M_r X + O_r, projected onto {C_r + S_r d w : lo_r <= d <= hi_r}.
     # Row blocks: velocity | thrust | obstacle | inter-agent (one block of K-1 rows per neighbour).
     k1 = K - 1
-    M = np.vstack([B.free_vel, B.free_acc] + [B.free_pos] * (1 + n_nb))
+    M = np.vstack([B.free_vel, B.free_acc, B.free_pos, B.free_pos[nb_k]])
     MT = np.ascontiguousarray(M.T)
-    O = np.vstack([vel_fix, acc_fix_g] + [pos_fix] * (1 + n_nb))
-    C = np.vstack([np.zeros((2 * k1, 3)), np.broadcast_to(p_r, (k1, 3)), xi.reshape(-1, 3)])
+    O = np.vstack([vel_fix, acc_fix_g, pos_fix, pos_fix[nb_k]])
+    C = np.vstack([np.zeros((2 * k1, 3)), np.broadcast_to(p_r, (k1, 3)), xi])
     S = np.ones_like(C)
     S[3 * k1 :] = semi
     inv_S = 1.0 / S
-    lo_r = np.concatenate([np.zeros(k1), np.full(k1, f_lo), np.zeros(k1), np.ones(n_nb * k1)])
-    hi_r = np.concatenate([np.full(k1, params.v_max), np.full(k1, f_hi), np.zeros(k1), np.full(n_nb * k1, np.inf)])
+    lo_r = np.concatenate([np.zeros(k1), np.full(k1, f_lo), np.zeros(k1), nb_floor[:, 1:][nb_j, nb_k]])
+    hi_r = np.concatenate([np.full(k1, params.v_max), np.full(k1, f_hi), np.zeros(k1), np.full(n_rows_nb, np.inf)])
     obs = slice(2 * k1, 3 * k1)
-    n_groups = 4 if n_nb else 3
+    nbr = slice(3 * k1, None)
+    turn_sin, turn_cos = math.sin(math.radians(params.ellipsoid_turn_deg)), math.cos(math.radians(params.ellipsoid_turn_deg))
+    n_groups = 4 if n_rows_nb else 3
     starts = np.arange(n_groups) * k1  # reduceat offsets of the groups velocity, thrust, obstacle, inter-agent
-    group_of_row = np.repeat(np.arange(n_groups), [k1, k1, k1, n_nb * k1][:n_groups])
+    group_of_row = np.repeat(np.arange(n_groups), [k1, k1, k1, n_rows_nb][:n_groups])
     m = B.free_pos.shape[1]
-    grams = np.stack([B.gram_vel, B.gram_acc, B.gram_pos, n_nb * B.gram_pos][:n_groups]).reshape(n_groups, m * m)
-    rho = np.full(n_groups, params.rho_init)
+    nb_rows = B.free_pos[nb_k]
+    grams = np.stack([B.gram_vel, B.gram_acc, B.gram_pos, nb_rows.T @ nb_rows][:n_groups]).reshape(n_groups, m * m)
+    rho = np.full(n_groups, float(params.rho_init))
     rho_r = rho[group_of_row][:, None]
-    u = np.zeros_like(O)  # scaled multipliers lambda / rho
+    u = np.zeros_like(O)  # scaled multipliers lambda / rho, one per constraint row (ADMM form)
+    lam_c = np.zeros((m, 3))  # or: multipliers in coefficient space (AMSwarm form)
+    row_duals = params.multipliers == "rows"
     res = np.zeros(n_groups)
     converged = False
     iterations = 0
     thr = params.residual_threshold
-    z_prev = O
 
     for it in range(params.max_iterations):
         iterations = it + 1
         Y = M @ X + O
 
         # Steps 1-2: angles (direction of q) and lengths (|q| clipped) -> projection z of Y + lambda / rho.
-        q = (Y + u - C) * inv_S
+        q = (Y + u - C) * inv_S if row_duals else (Y - C) * inv_S
         nq = np.sqrt(np.einsum("ij,ij->i", q, q))
         direction = q / np.maximum(nq, _EPS)[:, None]
+        if n_rows_nb and turn_sin:
+            # Inter-agent rows inside the ellipsoid are pushed out along a direction turned slightly about z
+            # (the same way for every drone): head-on encounters resolve by passing on the right instead of
+            # stalling in a symmetric deadlock. Rows already outside are untouched, so z = Y when feasible.
+            dn = direction[nbr]
+            inside = nq[nbr] < 1.0
+            if inside.any():
+                dx, dy = dn[inside, 0], dn[inside, 1]
+                dn[inside, 0] = turn_cos * dx - turn_sin * dy
+                dn[inside, 1] = turn_sin * dx + turn_cos * dy
+                direction[nbr] = dn
         # Obstacle rows: d* is the ray-cast clearance from the attractor along the sample's direction.
         hi_r[obs] = _clearance_in_box(world, p_r, direction[obs], nq[obs], radius, box_lo, box_hi)
         z = C + S * direction * np.minimum(np.maximum(nq, lo_r), hi_r)[:, None]
 
-        # Step 4: residuals, multipliers, penalties. Stop when every group is primal feasible (residual under
-        # threshold) and its polar variables have settled (dual residual: change of z since the last iteration).
+        # Step 4: residuals, multipliers, penalties. Stop when every group's residual is under threshold.
         e = Y - z
         res = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", e, e), starts))
-        if it > 0 and res.max() < thr:
-            dz = z - z_prev
-            if np.einsum("ij,ij->i", dz, dz).max() < params.dual_threshold**2:
-                converged = True
-                break
-        z_prev = z
-        u += e
+        if _TRACE is not None:
+            _TRACE.append((res.copy(), rho.copy()))
+        if it > 0 and res.max() < thr:  # at least one coefficient step before stopping
+            converged = True
+            break
+        if row_duals:
+            u += e
+        else:
+            lam_c -= MT @ (rho_r * e)
         grow = res > thr
         new_rho = np.where(grow, np.minimum(rho * params.rho_growth, params.rho_max),
                            np.maximum(rho * params.rho_relax, params.rho_init))
         if not np.array_equal(new_rho, rho):
             new_rho_r = new_rho[group_of_row][:, None]
-            u *= rho_r / new_rho_r  # keep lambda = rho * u unchanged
+            if row_duals:
+                u *= rho_r / new_rho_r  # keep lambda = rho * u unchanged
             rho, rho_r = new_rho, new_rho_r
 
         # Step 3: coefficients from (Q_cost + sum_g rho_g A_g'A_g) X = l_cost + sum_g rho_g A_g'(z_g - o_g - u_g).
         Q = q_cost + (rho @ grams).reshape(m, m)
-        rhs = l_cost + MT @ (rho_r * (z - O - u))
+        if row_duals:
+            rhs = l_cost + MT @ (rho_r * (z - O - u))
+        else:
+            rhs = l_cost + MT @ (rho_r * (z - O)) + lam_c
         _, X, info = dposv(Q, rhs)  # Q is symmetric positive definite (jerk cost + penalties)
         if info != 0:
             X = np.linalg.lstsq(Q, rhs, rcond=None)[0]
 
     residual = {"velocity": float(res[0]), "thrust": float(res[1]), "obstacle": float(res[2]),
-                "inter_agent": float(res[3]) if n_nb else 0.0}
+                "inter_agent": float(res[3]) if n_rows_nb else 0.0}
     coeffs = np.vstack([c_fix, X])
     candidate = Trajectory(coeffs=coeffs, t0=state.t, horizon=T)
     positions = B.W @ coeffs

@@ -101,6 +101,11 @@ class AnalyticWorld:
     def bounds(self) -> tuple[Array, Array]:
         return self._lo, self._hi
 
+    @property
+    def is_empty(self) -> bool:
+        """No obstacles at all: guidance can fly straight at the goal."""
+        return self._box_lo.size == 0 and self._sph_r.size == 0
+
     def distance(self, points: Array) -> Array:
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))
         d = np.full(p.shape[0], np.inf)
