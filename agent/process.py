@@ -1,0 +1,665 @@
+"""One drone's process: ``swarmx agent --id ID ...`` (what the supervisor starts; also for onboard computers).
+
+Threads. zenoh's callback threads only validate messages (`transport.rx.Receiver`) and put what was accepted
+in one inbox queue; the MAIN thread blocks on that queue and does all the work -- goals, planning with
+`AgentCore`, publishing. Planning never runs on a zenoh thread, and nothing busy-waits.
+
+Start-up order (what "alive" and "ready" mean):
+
+1. open a zenoh session (client of the supervisor's router), subscribe to ``{swarm}/clock``,
+   ``{swarm}/state/{id}``, ``{swarm}/goal/{id}``, ``{swarm}/plan/*``, ``{swarm}/event/sim`` and the
+   liveliness of every process, then declare ``{swarm}/alive/agent/{id}``. The heavy imports (scipy, the
+   planner) come after, so a swarm's processes all show up quickly.
+2. load the world (a precomputed world file, see `agent.worldfile`, or whatever `WorldSource` the caller
+   gives) and the planner parameters; wait for the step-0 goal; `set_goal` + `check_start` (a start or goal
+   that cannot be flown: a ``fault`` event, exit status 3).
+3. publish the event ``ready``. The sim starts ticking when every agent is ready.
+
+Lockstep tick k (ARCHITECTURE.md; reference: `coordinator.inprocess`): the clock message names the drones
+whose tick-(k-1) plans the sim accepted (``ClockMsg.accepted``, scenario order). The agent waits, bounded by
+``plan_wait_s``, until it holds its own tick-k state and exactly those plans, then plans
+``AgentCore.step(state_k, [tick-(k-1) plans of the others, in that order])`` and publishes its tick-k plan.
+That makes the result independent of the order plans of different publishers arrive in.
+
+Neighbours the sim did not accept (deadline missed) or whose liveliness is gone are held in place: a
+trajectory that stays where their last known plan puts them at t_k. Each transition is announced once with an
+event ``neighbour_stale`` / ``neighbour_lost`` (and ``neighbour_back`` when fresh plans resume).
+
+Shutdown: SIGTERM/SIGINT, the sim's ``done`` event, or the parent process dying (Linux parent-death signal)
+end the loop; the session is closed with a watchdog so the process never hangs at exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import zenoh
+
+from agent.process_cli import (
+    DEFAULT_GOAL_WAIT_S,
+    DEFAULT_PLAN_WAIT_S,
+    ClockMode,
+    add_agent_arguments,
+)
+from transport.config import ZenohMode, config_from_args
+from transport.faults import FaultInjector, LinkFaults
+from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, plan_key, state_key, wildcard
+from transport.rx import Received, Receiver, sim_time_of
+from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
+from transport.session import (
+    LivelinessWatcher,
+    MsgPublisher,
+    PresenceEvent,
+    close_session,
+    declare_alive,
+    open_with_retry,
+    subscribe,
+)
+
+if TYPE_CHECKING:  # the planner stack (scipy) is imported only once the process is alive
+    from agent.core import AgentCore
+    from agent.params import PlannerParams
+    from agent.types import Neighbour, Trajectory
+    from agent.world import World
+
+log = logging.getLogger("swarmx.agent")
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2  # a bad flag or file
+EXIT_CANNOT_FLY = 3  # the goal or start cannot be flown (GuidanceError)
+EXIT_NO_ROUTER = 4  # could not open the zenoh session
+DEFAULT_CONNECT_RETRY_S = 10.0
+CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
+POLL_S = 0.2  # how often a blocked main loop wakes to check the stop flag
+SIM_SOURCE = "sim"
+
+
+class EventKindAgent(StrEnum):
+    """Events an agent publishes on ``{swarm}/event/{id}``."""
+
+    READY = "ready"
+    FAULT = "fault"
+    NEIGHBOUR_STALE = "neighbour_stale"
+    NEIGHBOUR_LOST = "neighbour_lost"
+    NEIGHBOUR_BACK = "neighbour_back"
+    TICK_SKIPPED = "tick_skipped"
+    INPUT_TIMEOUT = "input_timeout"
+    STATS = "stats"
+
+
+# A callable giving the world and planner parameters; called once, after the process is alive.
+WorldSource = Callable[[], "tuple[World, PlannerParams]"]
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """Everything an agent process needs besides its zenoh config and its world."""
+
+    drone_id: str
+    swarm: str = DEFAULT_SWARM
+    mode: ClockMode = ClockMode.LOCKSTEP
+    plan_wait_s: float = DEFAULT_PLAN_WAIT_S
+    goal_wait_s: float = DEFAULT_GOAL_WAIT_S
+    connect_retry_s: float = DEFAULT_CONNECT_RETRY_S
+    faults: LinkFaults = field(default_factory=LinkFaults)  # receive-side faults on neighbour plans
+    fault_seed: int = 0
+    parent_pid: int | None = None  # exit when this process goes away (the supervisor)
+    nice: int = 0  # raise this process's niceness (agents below the sim and router in CPU priority)
+
+
+# ------------------------------------------------------------------------------------------- utilities
+
+
+def set_parent_death_signal(sig: int = signal.SIGTERM, parent_pid: int | None = None) -> bool:
+    """Ask Linux to send ``sig`` to this process when its parent dies (PR_SET_PDEATHSIG); best effort.
+
+    With ``parent_pid``, also exit at once if the parent is already gone (the race before the call)."""
+    ok = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            ok = libc.prctl(1, int(sig), 0, 0, 0) == 0  # PR_SET_PDEATHSIG = 1
+        except OSError:
+            ok = False
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os.kill(os.getpid(), sig)
+    return ok
+
+
+def held_trajectory(position: np.ndarray, t0: float, horizon: float, degree: int) -> Trajectory:
+    """A trajectory that stays at ``position`` (all Bernstein coefficients equal); a held neighbour."""
+    from agent.types import Trajectory
+
+    row = np.asarray(position, dtype=np.float64).reshape(1, 3)
+    return Trajectory(np.tile(row, (degree + 1, 1)), t0, horizon)
+
+
+def reliable_publisher(session: zenoh.Session, key: str, sender: str) -> MsgPublisher:
+    """A publisher that blocks rather than drops under congestion.
+
+    zenoh's default for puts is CongestionControl.DROP, which drops a message whose transmission queue is not
+    served within ~1 ms -- common with 2 cores busy planning for 50 processes. Lockstep needs every clock,
+    state and plan, so every swarmx runtime publisher uses BLOCK (the router honours it per message)."""
+    return MsgPublisher(session, key, sender, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def close_with_watchdog(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+    """Close ``session`` on a helper thread; returns False if it did not finish within ``timeout_s``."""
+    t = threading.Thread(target=close_session, args=(session,), name="zenoh-close", daemon=True)
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()
+
+
+class StopFlag:
+    """Set by signal handlers; wakes the main loop through the inbox."""
+
+    def __init__(self, inbox: queue.SimpleQueue[tuple[str, Any]]) -> None:
+        self.reason: str | None = None
+        self._inbox = inbox
+
+    def set(self, reason: str) -> None:
+        if self.reason is None:
+            self.reason = reason
+        self._inbox.put(("stop", reason))
+
+    def __bool__(self) -> bool:
+        return self.reason is not None
+
+    def install(self) -> None:
+        """SIGTERM / SIGINT / SIGHUP set the flag (main thread only)."""
+
+        def handler(signum: int, _frame: object) -> None:
+            self.set(signal.Signals(signum).name)
+
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            signal.signal(sig, handler)
+
+
+# ------------------------------------------------------------------------------------------- the agent
+
+
+@dataclass
+class _NeighbourInfo:
+    plans: dict[int, PlanMsg] = field(default_factory=dict)  # recent plans by tick
+    pruned: PlanMsg | None = None  # the newest plan dropped from `plans`
+    lost: bool = False
+    stale: bool = False
+
+    def before(self, k: int) -> PlanMsg | None:
+        """The newest plan of a tick before ``k``."""
+        ticks = [t for t in self.plans if t < k]
+        return self.plans[max(ticks)] if ticks else self.pruned
+
+    def prune(self, keep_from: int) -> None:
+        for old in sorted(t for t in self.plans if t < keep_from):
+            self.pruned = self.plans.pop(old)
+
+
+class Agent:
+    """One drone: its zenoh endpoints, its `AgentCore` and the lockstep loop (see the module docstring)."""
+
+    def __init__(self, opts: AgentOptions, session: zenoh.Session) -> None:
+        self.opts = opts
+        self.id = opts.drone_id
+        self.session = session
+        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.stop = StopFlag(self.inbox)
+        sw = opts.swarm
+        put = self.inbox.put
+        self.fault_injector: FaultInjector[Received[PlanMsg]] | None = None
+        if not opts.faults.is_zero:
+            self.fault_injector = FaultInjector(opts.faults, seed=opts.fault_seed)
+        lockstep = opts.mode is ClockMode.LOCKSTEP
+        self.clock_rx: Receiver[ClockMsg] = Receiver(
+            ClockMsg, swarm=sw, queue_len=0, name=f"{self.id}/clock", on_accept=lambda r: put(("clock", r))
+        )
+        self.state_rx: Receiver[StateMsg] = Receiver(
+            StateMsg, swarm=sw, queue_len=0, name=f"{self.id}/state", on_accept=lambda r: put(("state", r))
+        )
+        self.goal_rx: Receiver[GoalMsg] = Receiver(
+            GoalMsg, swarm=sw, queue_len=0, name=f"{self.id}/goal", on_accept=lambda r: put(("goal", r))
+        )
+        self.plan_rx: Receiver[PlanMsg] = Receiver(
+            PlanMsg,
+            swarm=sw,
+            queue_len=0,
+            name=f"{self.id}/plans",
+            on_accept=lambda r: put(("plan", r)),
+            faults=self.fault_injector,
+            fault_time=sim_time_of if lockstep else None,
+        )
+        self.event_rx: Receiver[EventMsg] = Receiver(
+            EventMsg, swarm=sw, queue_len=0, name=f"{self.id}/events", on_accept=lambda r: put(("event", r))
+        )
+        self._subs = [
+            subscribe(session, clock_key(sw), self.clock_rx.on_sample),
+            subscribe(session, state_key(sw, self.id), self.state_rx.on_sample),
+            subscribe(session, goal_key(sw, self.id), self.goal_rx.on_sample),
+            subscribe(session, wildcard("plan", sw), self.plan_rx.on_sample, remote_only=True),
+            subscribe(session, event_key(sw, SIM_SOURCE), self.event_rx.on_sample),
+        ]
+        self.presence = LivelinessWatcher(session, sw, on_change=lambda ev: put(("alive", ev)))
+        self.plan_pub = reliable_publisher(session, plan_key(sw, self.id), self.id)
+        self.event_pub = reliable_publisher(session, event_key(sw, self.id), self.id)
+        self.token = declare_alive(session, sw, Role.AGENT, self.id)
+
+        self.core: AgentCore | None = None
+        self.params: PlannerParams | None = None
+        self.goals: dict[int, np.ndarray] = {}
+        self.start: np.ndarray | None = None
+        self.mission_step = 0
+        self.neighbours: dict[str, _NeighbourInfo] = {}
+        self.state: StateMsg | None = None
+        self.pending_clock: ClockMsg | None = None
+        self.done = False
+        self.ticks = 0
+        self.solve_ms: list[float] = []
+        self.wait_ms: list[float] = []
+        self.exchange_ms: list[float] = []  # publish -> receive of neighbour plans (wall clock)
+
+    # ---------------------------------------------------------------- inbox
+    def _handle(self, kind: str, item: Any) -> None:
+        """Apply one inbox item to the agent's view (main thread)."""
+        if kind == "plan":
+            rec: Received[PlanMsg] = item
+            msg = rec.msg
+            if msg.sender == self.id:
+                return
+            info = self.neighbours.setdefault(msg.sender, _NeighbourInfo())
+            if msg.tick is not None:
+                info.plans[msg.tick] = msg
+            info.lost = False
+            self.exchange_ms.append(1000.0 * (rec.rx_wall - msg.stamp))
+        elif kind == "state":
+            self.state = item.msg
+        elif kind == "clock":
+            clk: ClockMsg = item.msg
+            if self.pending_clock is None or clk.tick > self.pending_clock.tick:
+                self.pending_clock = clk
+        elif kind == "goal":
+            g: GoalMsg = item.msg
+            self.goals[g.step] = np.array(g.goal)
+            if g.step == 0 and g.start is not None:
+                self.start = np.array(g.start)
+        elif kind == "event":
+            ev: EventMsg = item.msg
+            if ev.kind == "done":
+                self.done = True
+        elif kind == "alive":
+            pe: PresenceEvent = item
+            if pe.role == Role.AGENT and pe.id != self.id and not pe.alive:
+                info = self.neighbours.setdefault(pe.id, _NeighbourInfo())
+                info.lost = True
+                self.plan_rx.forget(pe.id)
+
+    def _next(self, timeout: float) -> bool:
+        """Handle inbox items: block up to ``timeout`` for the first, then take whatever else is queued.
+        Returns False when woken by the stop flag or nothing came."""
+        try:
+            kind, item = self.inbox.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return False
+        if kind == "stop":
+            return False
+        self._handle(kind, item)
+        while True:
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                return True
+            if kind == "stop":
+                return False
+            self._handle(kind, item)
+
+    def _wait_until(
+        self, ready: Callable[[], bool], timeout_s: float, poll_time: float | None = None
+    ) -> bool:
+        """Process the inbox until ``ready()`` or ``timeout_s`` wall seconds pass (or stop/done)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if poll_time is not None and self.fault_injector is not None:
+                self.plan_rx.poll(poll_time)
+            if ready():
+                return True
+            if self.stop or self.done:
+                return False
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self._next(min(remaining, POLL_S))
+
+    def event(self, kind: str, t: float | None = None, **data: Any) -> None:
+        try:
+            self.event_pub.publish(EventMsg, kind=kind, t=t, data=data)
+        except Exception as exc:  # an event must never take the agent down
+            log.warning("could not publish event %s: %s", kind, exc)
+
+    # ---------------------------------------------------------------- set-up
+    def prepare(self, world_source: WorldSource) -> int:
+        """Load world and parameters, wait for the first goal, preflight it. Returns an exit status."""
+        from agent.core import AgentCore
+        from agent.errors import GuidanceError
+
+        # The goal first: the planner stack is loaded only once there is something to fly to, so a swarm
+        # starting together is alive (light imports, connected) before any process does heavy work.
+        if not self._wait_until(lambda: 0 in self.goals, self.opts.goal_wait_s):
+            if self.stop or self.done:
+                return EXIT_OK
+            log.error("no goal received within %.0f s", self.opts.goal_wait_s)
+            self.event(EventKindAgent.FAULT, reason="no_goal")
+            return EXIT_CANNOT_FLY
+        t0 = time.perf_counter()
+        world, params = world_source()
+        self.params = params
+        self.core = AgentCore(self.id, world, params)
+        log.info("world and planner ready in %.2f s", time.perf_counter() - t0)
+        try:
+            t1 = time.perf_counter()
+            self.core.set_goal(self.goals[0])
+            if self.start is not None:
+                self.core.check_start(self.start)
+            log.info("guidance for goal %s built in %.2f s", self.goals[0].tolist(), time.perf_counter() - t1)
+        except GuidanceError as exc:
+            reason = " ".join(str(exc).split())
+            log.error("cannot fly: %s", reason)
+            self.event(EventKindAgent.FAULT, reason="cannot_fly", detail=reason[:200])
+            return EXIT_CANNOT_FLY
+        self.event(EventKindAgent.READY, setup_s=time.perf_counter() - t0)
+        return EXIT_OK
+
+    # ---------------------------------------------------------------- lockstep
+    def run(self) -> int:
+        if self.opts.mode is ClockMode.REALTIME:
+            return self.run_realtime()
+        return self.run_lockstep()
+
+    def run_realtime(self) -> int:
+        """Realtime mode (replan on a wall-clock period with the freshest data): the next issue."""
+        log.error("realtime mode is not implemented yet in the agent process")
+        self.event(EventKindAgent.FAULT, reason="realtime_not_implemented")
+        return EXIT_BAD_INPUT
+
+    def run_lockstep(self) -> int:
+        last_tick = -1
+        while not (self.stop or self.done):
+            if self.pending_clock is None or self.pending_clock.tick <= last_tick:
+                self._next(POLL_S)
+                continue
+            clk = self.pending_clock
+            if last_tick >= 0 and clk.tick > last_tick + 1:
+                log.warning(
+                    "ticks %d..%d skipped (the sim moved on without them)", last_tick + 1, clk.tick - 1
+                )
+                self.event(EventKindAgent.TICK_SKIPPED, t=clk.t, first=last_tick + 1, last=clk.tick - 1)
+            last_tick = clk.tick
+            self.lockstep_tick(clk)
+        return EXIT_OK
+
+    def lockstep_tick(self, clk: ClockMsg) -> None:
+        """Plan tick ``clk.tick`` from the tick's state and exactly the accepted tick-(k-1) plans."""
+        from agent.errors import GuidanceError
+        from agent.types import DroneState, Neighbour, Trajectory
+
+        assert self.core is not None and self.params is not None
+        k = clk.tick
+        w0 = time.perf_counter()
+        accepted = [j for j in (clk.accepted or ()) if j != self.id]
+        step = clk.mission_step if clk.mission_step is not None else self.mission_step
+
+        def inputs_ready() -> bool:
+            if self.state is None or self.state.tick != k:
+                return False
+            if step not in self.goals:
+                return False
+            if self.fault_injector is not None:
+                return True  # under injected faults, what was delivered by t_k is what the agent has
+            return all(k - 1 in self.neighbours.get(j, _NeighbourInfo()).plans for j in accepted)
+
+        if not self._wait_until(inputs_ready, self.opts.plan_wait_s, poll_time=clk.t):
+            if self.stop or self.done or (self.pending_clock is not None and self.pending_clock.tick > k):
+                return
+            missing = [j for j in accepted if k - 1 not in self.neighbours.get(j, _NeighbourInfo()).plans]
+            have_state = self.state is not None and self.state.tick == k
+            log.warning(
+                "tick %d: inputs incomplete after %.1f s (state %s, goal %s, missing plans %s)",
+                k,
+                self.opts.plan_wait_s,
+                have_state,
+                step in self.goals,
+                missing[:8],
+            )
+            self.event(EventKindAgent.INPUT_TIMEOUT, t=clk.t, tick=k, state=have_state, missing=missing[:32])
+            if not have_state or step not in self.goals:
+                return  # nothing sensible to plan from: the sim records the deadline miss
+        if step != self.mission_step:
+            try:
+                self.core.set_goal(self.goals[step])
+            except GuidanceError as exc:
+                self.event(EventKindAgent.FAULT, t=clk.t, reason="cannot_fly", detail=str(exc)[:200])
+                log.error("mission step %d: %s", step, exc)
+            self.mission_step = step
+        st = self.state
+        assert st is not None
+        state = DroneState(t=st.t, p=st.p, v=st.v, a=st.a)
+        neighbours = self._neighbours(k, clk.t, accepted, Neighbour, Trajectory)
+        wait_ms = 1000.0 * (time.perf_counter() - w0)
+        plan = self.core.step(state, neighbours)
+        self.plan_pub.publish(
+            PlanMsg,
+            coeffs=plan.coeffs,
+            t0=plan.t0,
+            horizon=plan.horizon,
+            status=plan.status.value,
+            iterations=int(plan.iterations),
+            solve_ms=float(plan.solve_time_ms),
+            residuals={str(n)[:32]: float(v) for n, v in plan.residuals.items() if np.isfinite(v)},
+            neighbours_used=int(plan.neighbours_used),
+            message=plan.message[:256],
+            tick=k,
+        )
+        self.ticks += 1
+        self.solve_ms.append(float(plan.solve_time_ms))
+        self.wait_ms.append(wait_ms)
+        for info in self.neighbours.values():  # tick k+1 needs tick-k plans and, for stale ones, older
+            info.prune(k)
+
+    def _neighbours(
+        self, k: int, t: float, accepted: Sequence[str], neighbour_cls: Any, trajectory_cls: Any
+    ) -> list[Neighbour]:
+        """Accepted tick-(k-1) plans in the clock's order, then everyone else known, held in place."""
+        assert self.params is not None
+        out = []
+        fresh = set()
+        for j in accepted:
+            info = self.neighbours.get(j)
+            msg = None if info is None else info.plans.get(k - 1)
+            if msg is None:
+                continue
+            fresh.add(j)
+            if info is not None and (info.stale or info.lost):
+                info.stale = info.lost = False
+                self.event(EventKindAgent.NEIGHBOUR_BACK, t=t, id=j)
+            out.append(neighbour_cls(j, trajectory_cls(msg.coeffs, msg.t0, msg.horizon)))
+        for j in sorted(self.neighbours):
+            info = self.neighbours[j]
+            if j in fresh:
+                continue
+            last = info.before(k)  # plans of tick >= k are from this tick or later: not seen yet
+            if last is None:
+                continue  # it never planned before this tick (e.g. at tick 0)
+            traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
+            p = traj.position(min(t, last.t0 + last.horizon))[0]
+            if info.lost and not info.stale:
+                info.stale = True
+                log.warning("tick %d: neighbour %s lost; held at %s", k, j, np.round(p, 3).tolist())
+                self.event(EventKindAgent.NEIGHBOUR_LOST, t=t, id=j, position=p.tolist())
+            elif not info.lost and not info.stale:
+                info.stale = True
+                log.warning("tick %d: neighbour %s stale (last plan tick %s); held in place", k, j, last.tick)
+                self.event(EventKindAgent.NEIGHBOUR_STALE, t=t, id=j, last_tick=last.tick)
+            out.append(neighbour_cls(j, held_trajectory(p, t, self.params.horizon_s, self.params.degree)))
+        return out
+
+    # ---------------------------------------------------------------- shutdown
+    def stats(self) -> dict[str, Any]:
+        def pct(x: list[float], q: float) -> float | None:
+            return float(np.percentile(x, q)) if x else None
+
+        rx = self.plan_rx.stats()
+        return {
+            "ticks": self.ticks,
+            "solve_ms_p50": pct(self.solve_ms, 50),
+            "wait_ms_p50": pct(self.wait_ms, 50),
+            "wait_ms_p99": pct(self.wait_ms, 99),
+            "exchange_ms_p50": pct(self.exchange_ms, 50),
+            "exchange_ms_p99": pct(self.exchange_ms, 99),
+            "plans_rejected": rx.rejected_total,
+        }
+
+    def close(self) -> None:
+        for closer in (self.presence.close, self.plan_pub.close, self.event_pub.close):
+            try:
+                closer()
+            except Exception:
+                pass
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        try:
+            self.token.undeclare()
+        except Exception:
+            pass
+
+
+def run_agent(opts: AgentOptions, config: zenoh.Config, world_source: WorldSource) -> int:
+    """Run one agent process to completion; returns its exit status (never raises on network input)."""
+    set_parent_death_signal(signal.SIGTERM, opts.parent_pid)
+    if opts.nice > 0:
+        os.nice(opts.nice)
+    try:
+        session = open_with_retry(config, opts.connect_retry_s)
+    except ConnectionError as exc:
+        log.error("%s", exc)
+        return EXIT_NO_ROUTER
+    code = EXIT_OK
+    agent: Agent | None = None
+    try:
+        agent = Agent(opts, session)
+        if threading.current_thread() is threading.main_thread():
+            agent.stop.install()
+        log.info("alive as %s/alive/agent/%s", opts.swarm, opts.drone_id)
+        code = agent.prepare(world_source)
+        if code == EXIT_OK and not (agent.stop or agent.done):
+            code = agent.run()
+        log.info(
+            "stopping (%s): %s",
+            agent.stop.reason or ("done" if agent.done else "end"),
+            json.dumps(agent.stats()),
+        )
+    except KeyboardInterrupt:
+        log.info("interrupted")
+    finally:
+        if agent is not None:
+            agent.close()
+        if not close_with_watchdog(session):
+            log.warning("zenoh session did not close within %.0f s; exiting anyway", CLOSE_TIMEOUT_S)
+            logging.shutdown()
+            os._exit(code)
+    return code
+
+
+# ------------------------------------------------------------------------------------------- command line
+
+
+def options_from_args(ns: argparse.Namespace) -> AgentOptions:
+    return AgentOptions(
+        drone_id=ns.drone_id,
+        swarm=ns.swarm,
+        mode=ClockMode(ns.mode),
+        plan_wait_s=ns.plan_wait_s,
+        faults=LinkFaults.from_ms(ns.latency_ms, ns.jitter_ms, ns.loss),
+        fault_seed=ns.fault_seed,
+        parent_pid=ns.parent_pid,
+        nice=ns.nice,
+    )
+
+
+def world_from_files(world_file: str | Path, planner_file: str | Path | None) -> WorldSource:
+    """A `WorldSource` reading a precomputed world and (optionally) planner parameters as JSON."""
+
+    def load() -> tuple[World, PlannerParams]:
+        from agent.params import PlannerParams
+        from agent.worldfile import load_world
+
+        params = PlannerParams()
+        if planner_file is not None:
+            params = PlannerParams.from_dict(json.loads(Path(planner_file).read_text(encoding="utf-8")))
+        return load_world(world_file), params
+
+    return load
+
+
+def setup_logging(drone_id: str, level: str = "INFO") -> None:
+    logging.basicConfig(
+        level=getattr(logging, str(level).upper(), logging.INFO),
+        format=f"%(asctime)s.%(msecs)03d %(levelname)s [{drone_id}] %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def agent_main(
+    ns: argparse.Namespace, scenario_source: Callable[[argparse.Namespace], WorldSource] | None = None
+) -> int:
+    """Run ``swarmx agent`` from parsed flags.
+
+    ``--scenario`` needs ``scenario_source`` (the CLI passes one that loads scenarios: the agent package does
+    not import ``sim``); ``--world-file`` does not."""
+    setup_logging(ns.drone_id, ns.log_level)
+    try:
+        opts = options_from_args(ns)
+        if ns.world_file is not None:
+            source = world_from_files(ns.world_file, ns.planner_file)
+        elif ns.scenario is not None and scenario_source is not None:
+            source = scenario_source(ns)
+        else:
+            raise ValueError("give --world-file (with --planner-file) or, through `swarmx agent`, --scenario")
+        if ns.zenoh_mode is None:
+            ns.zenoh_mode = ZenohMode.CLIENT.value if ns.connect else None
+        config = config_from_args(ns)
+    except ValueError as exc:
+        log.error("%s", exc)
+        print(f"swarmx agent: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return run_agent(opts, config, source)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m agent.process --id ID --world-file W [--planner-file P] --connect ENDPOINT``."""
+    parser = add_agent_arguments(
+        argparse.ArgumentParser(prog="swarmx agent", description=__doc__.split("\n")[0])
+    )
+    return agent_main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

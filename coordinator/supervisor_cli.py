@@ -1,0 +1,71 @@
+"""The multi-process ``swarmx run`` flags, without heavy imports (``swarmx --help`` stays fast).
+
+`coordinator.supervisor` runs the swarm; this module only describes its command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from agent.process_cli import ClockMode
+from transport.keys import DEFAULT_SWARM
+
+DEFAULT_ALIVE_TIMEOUT_S = 60.0
+DEFAULT_STOP_TIMEOUT_S = 5.0
+DEFAULT_DEADLINE_S = 5.0
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The multi-process flags of ``swarmx run`` (SCENARIO, --mode, --drones, --seed, --time-limit, --out and
+    --quiet are the CLI's own ``run`` flags; `add_run_common_arguments` adds them for a standalone parser)."""
+    g = parser.add_argument_group("multi-process runtime")
+    g.add_argument("--run-dir", default=None, help="run folder (default runs/<timestamp>-<scenario>)")
+    g.add_argument(
+        "--connect", default=None, metavar="ENDPOINT", help="use this zenoh router instead of hosting one"
+    )
+    g.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name (default %(default)s)")
+    g.add_argument("--alive-timeout-s", type=float, default=DEFAULT_ALIVE_TIMEOUT_S)
+    g.add_argument(
+        "--wall-timeout-s", type=float, default=None, help="stop the run after this many wall seconds"
+    )
+    g.add_argument(
+        "--stop-timeout-s",
+        type=float,
+        default=DEFAULT_STOP_TIMEOUT_S,
+        help="SIGTERM -> SIGKILL grace when stopping children (default %(default)s)",
+    )
+    g.add_argument(
+        "--deadline-s",
+        type=float,
+        default=DEFAULT_DEADLINE_S,
+        help="lockstep: max wall seconds the sim waits for a tick's plans (default %(default)s)",
+    )
+    g.add_argument("--plan-log", action="store_true", help="the sim writes every applied plan to plans.npz")
+    g.add_argument(
+        "--kill",
+        action="append",
+        default=[],
+        metavar="ID@SECONDS",
+        help="SIGKILL agent ID at sim time SECONDS (repeatable)",
+    )
+    g.add_argument("--log-level", default="INFO", help="children's log level (default %(default)s)")
+    f = parser.add_argument_group("fault injection on trajectory exchange")
+    f.add_argument("--latency-ms", type=float, default=0.0)
+    f.add_argument("--jitter-ms", type=float, default=0.0)
+    f.add_argument("--loss", type=float, default=0.0)
+    f.add_argument("--fault-seed", type=int, default=0)
+    return parser
+
+
+def add_run_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """SCENARIO and the contract flags of ``swarmx run`` (for a standalone parser; the CLI has its own)."""
+    parser.add_argument("scenario", help="scenario YAML file or built-in name")
+    parser.add_argument("--mode", choices=[m.value for m in ClockMode], default=ClockMode.LOCKSTEP.value)
+    parser.add_argument("--drones", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--time-limit", type=float, default=None, help="override time_limit_s (sim s)")
+    parser.add_argument("--out", default=None, help="results JSON file (also written to the run folder)")
+    parser.add_argument("--quiet", action="store_true", help="no progress display")
+    return parser
+
+

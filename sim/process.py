@@ -1,0 +1,475 @@
+"""The simulator process: ``swarmx sim SCENARIO ...`` -- the `Simulator` behind the swarm's topics.
+
+Publishes ``{swarm}/state/{id}`` (ground truth, with the tick) and, in lockstep, ``{swarm}/clock``; listens to
+``{swarm}/plan/*``, agents' events (``ready``, ``fault``) and liveliness; publishes collision, arrival,
+deadline-miss and finally ``done`` events on ``{swarm}/event/sim``; writes the results file (the same
+`sim.results.build_results` as the in-process loop, mode ``lockstep``).
+
+Lockstep tick k, as the sim sees it (the agent's side: `agent.process`):
+
+1. publish StateMsg(tick=k) for every live drone, then ClockMsg(tick=k, t=t_k, accepted=[drones whose
+   tick-(k-1) plans were applied, scenario order], mission_step);
+2. wait (blocking on a queue; no polling) until every live agent has answered with its tick-k plan, or the
+   deadline passes: each missing answer is a deadline miss (`Simulator.record_fault`, an event);
+3. apply the answers in scenario order (``set_plan``, ``record_plan_stats``; the run digest), ``step()``:
+   collision and arrival events; stop at ``sim.done``.
+
+An agent whose liveliness disappears is removed from the simulation (`Simulator.remove`: it stays where it is,
+at rest, an obstacle) and no longer waited for. Before tick 0 the sim waits until every agent is ready
+(``start_timeout_s``); agents that never get ready are removed, with a ``fault`` event.
+
+The sim is the one place that sees every plan, so it also measures the trajectory exchange: publish ->
+receive latency of plans (``exchange_latency_ms``) and the wall time of each tick (``tick_wall_ms``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from agent.process import (
+    ClockMode,
+    StopFlag,
+    close_with_watchdog,
+    reliable_publisher,
+    set_parent_death_signal,
+)
+from agent.types import Trajectory
+from sim.core import FaultKind, Simulator
+from sim.lockstep import PlanLog, PlannerTally, plan_digest_update
+from sim.process_cli import DEFAULT_DEADLINE_S, DEFAULT_START_TIMEOUT_S, add_sim_arguments
+from sim.results import build_results, write_results
+from sim.scenario import Scenario, ScenarioError, load_scenario
+from transport.config import ZenohMode, config_from_args
+from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, state_key, wildcard
+from transport.rx import Received, Receiver
+from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
+from transport.session import (
+    LivelinessWatcher,
+    MsgPublisher,
+    PresenceEvent,
+    declare_alive,
+    open_with_retry,
+    subscribe,
+)
+
+log = logging.getLogger("swarmx.sim")
+
+SIM_ID = "sim"
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+EXIT_NO_ROUTER = 4
+EXIT_INTERRUPTED = 5
+POLL_S = 0.2
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How the sim process runs (besides the scenario and zenoh config)."""
+
+    swarm: str = DEFAULT_SWARM
+    mode: ClockMode = ClockMode.LOCKSTEP
+    out: str | None = None  # results file
+    plan_log: str | None = None  # per-tick applied plans (.npz), on request
+    deadline_s: float = DEFAULT_DEADLINE_S
+    start_timeout_s: float = DEFAULT_START_TIMEOUT_S
+    publish_goals: bool = (
+        False  # standalone use: publish the scenario's goals (normally the coordinator does)
+    )
+    connect_retry_s: float = 10.0
+    parent_pid: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)  # merged into the results file
+
+
+def goal_messages(scenario: Scenario) -> list[tuple[str, dict[str, Any]]]:
+    """(drone id, GoalMsg fields) for every mission step, every drone (carried forward when unchanged):
+    what the coordinator publishes before the run so each agent holds every goal it will fly to."""
+    out: list[tuple[str, dict[str, Any]]] = []
+    current = {d.id: d.goal for d in scenario.drones}
+    for d in scenario.drones:
+        out.append((d.id, {"goal": d.goal, "step": 0, "start": d.start}))
+    for m, goals in enumerate(scenario.missions, start=1):
+        current.update(goals)
+        for d in scenario.drones:
+            out.append((d.id, {"goal": current[d.id], "step": m}))
+    return out
+
+
+def _stats_ms(x: Sequence[float]) -> dict[str, float | None]:
+    if not x:
+        return {"mean": None, "p50": None, "p99": None, "max": None, "n": 0}
+    a = np.asarray(x)
+    return {
+        "mean": float(a.mean()),
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": len(x),
+    }
+
+
+class SimProcess:
+    """The simulator behind the topics (module docstring)."""
+
+    def __init__(self, scenario: Scenario, opts: SimOptions, session: zenoh.Session) -> None:
+        self.scenario = scenario
+        self.opts = opts
+        self.session = session
+        self.ids = scenario.ids
+        self.sim: Simulator = scenario.make_simulator()
+        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.stop = StopFlag(self.inbox)
+        sw = opts.swarm
+        put = self.inbox.put
+        known = set(self.ids)
+        self.plan_rx: Receiver[PlanMsg] = Receiver(
+            PlanMsg,
+            swarm=sw,
+            allowed=known,
+            queue_len=0,
+            name="sim/plans",
+            on_accept=lambda r: put(("plan", r)),
+        )
+        self.event_rx: Receiver[EventMsg] = Receiver(
+            EventMsg,
+            swarm=sw,
+            allowed=known,
+            queue_len=0,
+            name="sim/events",
+            on_accept=lambda r: put(("event", r)),
+        )
+        self._subs = [
+            subscribe(session, wildcard("plan", sw), self.plan_rx.on_sample),
+            subscribe(session, wildcard("event", sw), self.event_rx.on_sample, remote_only=True),
+        ]
+        self.presence = LivelinessWatcher(
+            session, sw, role=Role.AGENT, on_change=lambda ev: put(("alive", ev))
+        )
+        self.state_pubs = {d: reliable_publisher(session, state_key(sw, d), SIM_ID) for d in self.ids}
+        self.clock_pub = reliable_publisher(session, clock_key(sw), SIM_ID)
+        self.event_pub = reliable_publisher(session, event_key(sw, SIM_ID), SIM_ID)
+        self.token = declare_alive(session, sw, Role.SIM, SIM_ID)
+
+        self.alive: set[str] = set()
+        self.ready: set[str] = set()
+        self.lost: set[str] = set()
+        self.answers: dict[str, PlanMsg] = {}
+        self.k_waiting = -1
+        self.late = 0
+        self.exchange_ms: list[float] = []
+        self.tick_wall_ms: list[float] = []
+        self.tally = PlannerTally.for_ids(self.ids)
+        self.digest = hashlib.sha256()
+        self.plan_log = PlanLog(self.ids) if opts.plan_log else None
+
+    # ---------------------------------------------------------------- inbox
+    def _handle(self, kind: str, item: Any) -> None:
+        if kind == "plan":
+            rec: Received[PlanMsg] = item
+            msg = rec.msg
+            self.exchange_ms.append(1000.0 * (rec.rx_wall - msg.stamp))
+            if msg.tick == self.k_waiting and msg.sender not in self.lost:
+                self.answers[msg.sender] = msg
+            else:
+                self.late += 1
+        elif kind == "event":
+            ev: EventMsg = item.msg
+            if ev.kind == "ready":
+                self.ready.add(ev.sender)
+            elif ev.kind == "fault":
+                log.warning("agent %s reports a fault: %s", ev.sender, dict(ev.data))
+        elif kind == "alive":
+            pe: PresenceEvent = item
+            if pe.alive:
+                self.alive.add(pe.id)
+            elif pe.id in self.alive:
+                self.alive.discard(pe.id)
+                self._lose(pe.id, "liveliness lost")
+
+    def _lose(self, drone_id: str, why: str) -> None:
+        if drone_id in self.lost or drone_id not in self.sim.ids:
+            return
+        self.lost.add(drone_id)
+        self.answers.pop(drone_id, None)
+        self.sim.remove(drone_id)
+        log.warning("t=%.3f agent %s removed: %s", self.sim.t, drone_id, why)
+        self.event("agent_lost", t=self.sim.t, id=drone_id, reason=why)
+
+    def _pump(self, until: Callable[[], bool], deadline: float) -> bool:
+        """Handle inbox items until ``until()`` or the monotonic ``deadline`` (or stop)."""
+        while not until():
+            if self.stop:
+                return False
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            try:
+                kind, item = self.inbox.get(timeout=min(remaining, POLL_S))
+            except queue.Empty:
+                continue
+            if kind != "stop":
+                self._handle(kind, item)
+        return True
+
+    def event(self, kind: str, t: float | None = None, **data: Any) -> None:
+        try:
+            self.event_pub.publish(EventMsg, kind=kind, t=t, data=data)
+        except Exception as exc:
+            log.warning("could not publish event %s: %s", kind, exc)
+
+    def live_agents(self) -> list[str]:
+        return [d for d in self.ids if d not in self.lost]
+
+    # ---------------------------------------------------------------- run
+    def wait_for_agents(self) -> bool:
+        t0 = time.monotonic()
+        if self.opts.publish_goals:
+            self._publish_goals_when_alive(t0 + self.opts.start_timeout_s)
+        ok = self._pump(lambda: set(self.ids) <= self.ready | self.lost, t0 + self.opts.start_timeout_s)
+        if self.stop:
+            return False
+        for d in self.ids:
+            if d not in self.ready:
+                self._lose(d, "not ready before the start timeout")
+                self.event("fault", t=0.0, id=d, reason="not_ready")
+        log.info(
+            "%d/%d agents ready after %.2f s%s",
+            len(self.ready),
+            len(self.ids),
+            time.monotonic() - t0,
+            "" if ok else " (start timeout)",
+        )
+        return True
+
+    def _publish_goals_when_alive(self, deadline: float) -> None:
+        self._pump(lambda: set(self.ids) <= self.alive, deadline)
+        pubs: dict[str, MsgPublisher] = {}
+        for d, fields in goal_messages(self.scenario):
+            if d not in pubs:
+                pubs[d] = reliable_publisher(self.session, goal_key(self.opts.swarm, d), SIM_ID)
+            pubs[d].publish(GoalMsg, **fields)
+
+    def run(self) -> int:
+        if self.opts.mode is ClockMode.REALTIME:
+            log.error("realtime mode is not implemented yet in the sim process")
+            return EXIT_BAD_INPUT
+        wall0 = time.perf_counter()
+        self.event("started", t=0.0, drones=len(self.ids))
+        if not self.wait_for_agents():
+            return EXIT_INTERRUPTED
+        start_wall = time.perf_counter() - wall0
+        run0 = time.perf_counter()
+        accepted: list[str] = []
+        sim = self.sim
+        while not sim.done:
+            if self.stop:
+                self.finish(
+                    start_wall, time.perf_counter() - run0, time.perf_counter() - wall0, interrupted=True
+                )
+                return EXIT_INTERRUPTED
+            w0 = time.perf_counter()
+            k = sim.k
+            states = sim.states()
+            self.answers = {}
+            self.k_waiting = k
+            for d in self.live_agents():
+                s = states[d]
+                self.state_pubs[d].publish(StateMsg, t=s.t, p=s.p, v=s.v, a=s.a, source=SIM_ID, tick=k)
+            self.clock_pub.publish(
+                ClockMsg, tick=k, t=sim.t, dt=sim.dt, accepted=accepted, mission_step=sim.mission_step
+            )
+            got_all = self._pump(
+                lambda: set(self.live_agents()) <= set(self.answers), time.monotonic() + self.opts.deadline_s
+            )
+            if self.stop:
+                self.finish(
+                    start_wall, time.perf_counter() - run0, time.perf_counter() - wall0, interrupted=True
+                )
+                return EXIT_INTERRUPTED
+            if not got_all:
+                for d in self.live_agents():
+                    if d not in self.answers:
+                        sim.record_fault(FaultKind.DEADLINE_MISS)
+                        log.warning(
+                            "t=%.3f tick %d: no plan from %s within %.1f s", sim.t, k, d, self.opts.deadline_s
+                        )
+                        self.event("deadline_miss", t=sim.t, id=d, tick=k)
+            accepted = [d for d in self.ids if d in self.answers]
+            logged: dict[str, tuple[np.ndarray, float]] = {}
+            for d in accepted:
+                msg = self.answers[d]
+                sim.set_plan(d, Trajectory(msg.coeffs, msg.t0, msg.horizon))
+                sim.record_plan_stats(d, msg.solve_ms, msg.status)
+                self.tally.add(d, msg.iterations, msg.status)
+                plan_digest_update(self.digest, d, msg.coeffs, msg.t0, msg.horizon)
+                logged[d] = (msg.coeffs, msg.t0)
+            if self.plan_log is not None:
+                self.plan_log.add_tick(logged)
+            report = sim.step()
+            for ev in report.collisions:
+                log.warning("t=%.3f collision: %s", report.t, ev)
+                self.event("collision", t=ev.t, kind_of=str(ev.kind), ids=list(ev.ids), value=ev.value)
+            for arr in report.arrivals:
+                log.info("t=%.3f %s reached goal of mission step %d", arr.t, arr.id, arr.mission_step)
+                self.event("arrival", t=arr.t, id=arr.id, mission_step=arr.mission_step)
+            self.tick_wall_ms.append(1000.0 * (time.perf_counter() - w0))
+        run_wall = time.perf_counter() - run0
+        self.finish(start_wall, run_wall, time.perf_counter() - wall0)
+        return EXIT_OK
+
+    def finish(
+        self, start_wall: float, run_wall: float, wall: float, interrupted: bool = False
+    ) -> dict[str, Any]:
+        """Write the results file (interrupted runs too) and publish ``done``."""
+        rejected = self.plan_rx.stats().rejected_total + self.event_rx.stats().rejected_total
+        if rejected:
+            self.sim.record_fault(FaultKind.REJECTED, rejected)
+        sc = self.scenario
+        extra = {
+            "wall_time_s": wall,
+            "seed": sc.seed,
+            "world": sc.map,
+            "world_seed": sc.world_seed,
+            "runtime": "multiprocess",
+            "planner_stats": self.tally.to_dict(),
+            "lockstep_digest": self.digest.hexdigest(),
+            "start_wall_s": start_wall,
+            "run_wall_s": run_wall,
+            "sim_wall_ratio": (self.sim.t / run_wall) if run_wall > 0 else None,
+            "exchange_latency_ms": _stats_ms(self.exchange_ms),
+            "tick_wall_ms": _stats_ms(self.tick_wall_ms),
+            "late_plans": self.late,
+            "agents_lost": sorted(self.lost),
+            "interrupted": interrupted,
+        }
+        extra.update(self.opts.extra)
+        results = build_results(self.sim, sc.name, str(self.opts.mode), extra)
+        if self.opts.out:
+            write_results(self.opts.out, results)
+        if self.plan_log is not None and self.opts.plan_log:
+            self.plan_log.write(self.opts.plan_log)
+        log.info(
+            "done: success=%s t=%.2f s ticks=%d wall %.1f s (run %.1f s, %.2fx) digest %s",
+            results["success"],
+            self.sim.t,
+            self.sim.k,
+            wall,
+            run_wall,
+            extra["sim_wall_ratio"] or 0.0,
+            extra["lockstep_digest"][:12],
+        )
+        if interrupted:
+            return results
+        self.event(
+            "done",
+            t=self.sim.t,
+            success=bool(results["success"]),
+            results=self.opts.out or "",
+            ticks=self.sim.k,
+        )
+        return results
+
+    def close(self) -> None:
+        for pub in [*self.state_pubs.values(), self.clock_pub, self.event_pub]:
+            pub.close()
+        self.presence.close()
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        try:
+            self.token.undeclare()
+        except Exception:
+            pass
+
+
+def run_sim(scenario: Scenario, opts: SimOptions, config: zenoh.Config) -> int:
+    """Run the sim process to completion; returns its exit status."""
+    set_parent_death_signal(signal.SIGTERM, opts.parent_pid)
+    try:
+        session = open_with_retry(config, opts.connect_retry_s)
+    except ConnectionError as exc:
+        log.error("%s", exc)
+        return EXIT_NO_ROUTER
+    proc: SimProcess | None = None
+    code = EXIT_OK
+    try:
+        proc = SimProcess(scenario, opts, session)
+        proc.stop.install()
+        code = proc.run()
+        if proc.stop:
+            log.info("stopped: %s", proc.stop.reason)
+    except KeyboardInterrupt:
+        code = EXIT_INTERRUPTED
+    finally:
+        if proc is not None:
+            proc.close()
+        if not close_with_watchdog(session):
+            logging.shutdown()
+            os._exit(code)
+    return code
+
+
+# ------------------------------------------------------------------------------------------- command line
+
+
+def sim_main(ns: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=getattr(logging, str(ns.log_level).upper(), logging.INFO),
+        format="%(asctime)s.%(msecs)03d %(levelname)s [sim] %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+        force=True,
+    )
+    try:
+        scenario = load_scenario(ns.scenario, drones=ns.drones, seed=ns.seed)
+        if ns.time_limit is not None:
+            scenario = dataclasses.replace(scenario, time_limit_s=float(ns.time_limit))
+        if ns.zenoh_mode is None and ns.connect:
+            ns.zenoh_mode = ZenohMode.CLIENT.value
+        config = config_from_args(ns)
+        extra = json.loads(ns.extra_json) if ns.extra_json else {}
+        if not isinstance(extra, dict):
+            raise ValueError("--extra-json must be a JSON object")
+        opts = SimOptions(
+            swarm=ns.swarm,
+            mode=ClockMode(ns.mode),
+            out=ns.out,
+            plan_log=ns.plan_log,
+            deadline_s=ns.deadline_s,
+            start_timeout_s=ns.start_timeout_s,
+            publish_goals=ns.publish_goals,
+            parent_pid=ns.parent_pid,
+            extra=extra,
+        )
+    except (ScenarioError, ValueError) as exc:
+        print(f"swarmx sim: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if opts.out:
+        Path(opts.out).parent.mkdir(parents=True, exist_ok=True)
+    return run_sim(scenario, opts, config)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = add_sim_arguments(argparse.ArgumentParser(prog="swarmx sim", description=__doc__.split("\n")[0]))
+    return sim_main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
