@@ -40,6 +40,8 @@ from coordinator.cli_common import (
 FAMILIES: tuple[str, ...] = (
     "coordinator.cli_run",  # demo, run, scenarios
     "coordinator.cli_bench",  # bench solve (bench swarm later)
+    "coordinator.cli_agent",  # agent (one drone's process)
+    "coordinator.cli_sim",  # sim (the simulator process alone)
 )
 
 log = logging.getLogger("swarmx")

@@ -1,8 +1,8 @@
 """Command family: `swarmx demo`, `swarmx run SCENARIO`, `swarmx scenarios`.
 
 `run` flies a scenario and writes/prints results. `--inprocess` runs every drone in this process (the lockstep
-reference, `coordinator.inprocess`); without it `run` is the multi-process supervisor, which replaces
-`_run_multiprocess` below when it lands.
+reference, `coordinator.inprocess`); without it `run` is the multi-process supervisor
+(`coordinator.supervisor`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from contextlib import contextmanager
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
-from coordinator.cli_common import EXIT_OK, EXIT_USAGE, add_common, fail
+from coordinator.cli_common import EXIT_OK, add_common, fail
+from coordinator.supervisor_cli import add_run_arguments
 
 if TYPE_CHECKING:
     from coordinator.inprocess import ProgressFn
@@ -64,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--time-limit", type=_positive_float, metavar="SEC", help="override time_limit_s (sim s)"
     )
     _output_flags(run)
+    add_run_arguments(run)  # the multi-process supervisor's flags (run dir, router, faults, --kill, ...)
     add_common(run)
     run.set_defaults(func=cmd_run)
 
@@ -125,11 +127,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run_multiprocess(args: argparse.Namespace) -> int:
-    """Placeholder for the supervisor (sim + one process per drone over zenoh)."""
-    fail(
-        "run: the multi-process runtime is not available yet; use 'swarmx run SCENARIO --inprocess'",
-        EXIT_USAGE,
-    )
+    """The supervisor: the sim + one process per drone over zenoh (`coordinator.supervisor`)."""
+    from coordinator.supervisor import run_supervised
+
+    def report(results: dict[str, object]) -> None:
+        from rich.console import Console
+
+        from coordinator.summary import print_summary
+
+        print_summary(results, Console(file=sys.stdout))
+        print(f"results written to {args.out or results['supervisor']['run_dir']}")  # type: ignore[index]
+
+    return run_supervised(args, report=report)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:

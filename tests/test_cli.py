@@ -131,10 +131,11 @@ def test_bad_flag_subprocess() -> None:
     assert_one_line_error(swarmx("run", "empty-swap", "--inprocess", "--drones", "zero"), "--drones")
 
 
-def test_multiprocess_runtime_not_available_yet() -> None:
-    r = swarmx("run", "empty-swap")
+def test_multiprocess_run_bad_scenario_is_one_line() -> None:
+    # `run` without --inprocess is the supervisor (tests/test_runtime_multiprocess.py flies it).
+    r = swarmx("run", "no-such-scenario")
     assert r.returncode == 2
-    assert_one_line_error(r, "not available yet", "--inprocess")
+    assert_one_line_error(r, "no-such-scenario")
 
 
 @pytest.mark.parametrize("args", [[], ["demo"], ["run"], ["scenarios"], ["bench"], ["bench", "solve"]])
@@ -193,6 +194,6 @@ def test_bench_solve_json_last_line() -> None:
 
 def test_main_returns_status_in_process(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["scenarios"]) == 0
-    assert main(["run", "empty-swap"]) == 2
+    assert main(["run", "no-such-scenario"]) == 2
     err = capsys.readouterr().err
     assert err.count("swarmx: error:") == 1

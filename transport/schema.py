@@ -9,6 +9,10 @@ Wire format (schema version 1) -- a msgpack map, exactly these keys::
      "stamp": 1718000000.123,     # sender wall time (time.time()), seconds
      "body": {...}}               # the type's fields, exactly its keys (see each class)
 
+Optional fields (a class's ``_OPTIONAL``, added after version 1 was first published) are left out of the
+body when their value is None and may be missing on decode, so older and newer builds of version 1 read
+each other's messages. Every other body key is required, and no key outside the class's fields is allowed.
+
 The body is nested so that field names never collide with the envelope (a state's velocity ``v`` is not
 the schema version ``v``). Arrays travel as ``{"shape": [n, ...], "data": <bin: little-endian float64,
 C order>}``. Strings are UTF-8, binary is msgpack ``bin``.
@@ -44,6 +48,7 @@ MAX_NAME_LEN = 32  # identifier-like fields: status, source, event kind
 MAX_COEFF_ROWS = 64  # Bernstein degree n <= 63
 MAX_DICT_ENTRIES = 64  # residuals, event data
 MAX_LIST_LEN = 64  # lists inside event data
+MAX_ID_LIST_LEN = 1024  # id lists (a clock's accepted plans): one entry per drone of the swarm
 MAX_SEQ = 2**63 - 1
 MAX_INT = 2**63 - 1
 
@@ -57,7 +62,7 @@ _UNPACK_LIMITS: dict[str, Any] = {
     "use_list": True,
     "max_str_len": 4 * MAX_STR_LEN,
     "max_bin_len": MAX_MESSAGE_BYTES,
-    "max_array_len": 4 * MAX_LIST_LEN,
+    "max_array_len": max(4 * MAX_LIST_LEN, MAX_ID_LIST_LEN),
     "max_map_len": 2 * MAX_DICT_ENTRIES,
     "max_ext_len": 0,
 }
@@ -103,6 +108,8 @@ class EventKind(StrEnum):
 
 
 def _is_number(x: object) -> bool:
+    if type(x) is float or type(x) is int:  # the common case, without the isinstance chain
+        return True
     return isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool | np.bool_)
 
 
@@ -282,6 +289,30 @@ class _Dict(_Codec):
         return {k: list(v) if isinstance(v, tuple) else v for k, v in value.items()}
 
 
+@dataclass(frozen=True)
+class _IdList(_Codec):
+    """A list of sender-like ids (``[A-Za-z0-9_-]+``), at most ``max_len``; a tuple in Python."""
+
+    max_len: int = MAX_ID_LIST_LEN
+    nullable: bool = False
+
+    def check(self, name: str, value: Any) -> Any:
+        if value is None and self.nullable:
+            return None
+        if isinstance(value, str | bytes) or not isinstance(value, list | tuple):
+            raise MessageError("bad_field", f"{name} must be a list of ids (got {type(value).__name__})")
+        if len(value) > self.max_len:
+            raise MessageError("bad_field", f"{name} has more than {self.max_len} ids")
+        for i, item in enumerate(value):
+            if not is_valid_id(item):
+                got = str(item)[:40]
+                raise MessageError("bad_field", f"{name}[{i}] must be an id [A-Za-z0-9_-]+ (got {got!r})")
+        return tuple(value)
+
+    def to_wire(self, value: Any) -> Any:
+        return None if value is None else list(value)
+
+
 _FLOAT = _Float()
 _POS = _Float(lo=0.0, lo_open=True)
 _NONNEG = _Float(lo=0.0)
@@ -305,6 +336,7 @@ class Msg:
     VERSION: ClassVar[int] = SCHEMA_VERSION
     TYPE: ClassVar[MsgType]
     _CODECS: ClassVar[dict[str, _Codec]] = {}
+    _OPTIONAL: ClassVar[frozenset[str]] = frozenset()  # body keys omitted when None (module docstring)
 
     sender: str
     seq: int
@@ -316,6 +348,18 @@ class Msg:
         object.__setattr__(self, "stamp", _NONNEG.check("stamp", self.stamp))
         for name, codec in self._CODECS.items():
             object.__setattr__(self, name, codec.check(name, getattr(self, name)))
+
+    @classmethod
+    def _from_checked(cls: type[M], sender: str, seq: Any, stamp: Any, body: dict[str, Any]) -> M:
+        """Build from body values already validated by their codecs' ``from_wire`` (decode's fast path:
+        validating every field a second time in ``__post_init__`` doubled the cost of receiving)."""
+        msg = object.__new__(cls)
+        object.__setattr__(msg, "sender", _SENDER.check("sender", sender))
+        object.__setattr__(msg, "seq", _Int(0, MAX_SEQ).check("seq", seq))
+        object.__setattr__(msg, "stamp", _NONNEG.check("stamp", stamp))
+        for name in cls._CODECS:
+            object.__setattr__(msg, name, body[name])
+        return msg
 
     # -- equality that understands numpy arrays (dataclass eq would raise on them)
     def __eq__(self, other: object) -> bool:
@@ -334,7 +378,11 @@ class Msg:
 
     def body(self) -> dict[str, Any]:
         """The wire form of the body fields."""
-        return {name: codec.to_wire(getattr(self, name)) for name, codec in self._CODECS.items()}
+        return {
+            name: codec.to_wire(value)
+            for name, codec in self._CODECS.items()
+            if (value := getattr(self, name)) is not None or name not in self._OPTIONAL
+        }
 
     def encode(self) -> bytes:
         """msgpack bytes of this message (``MessageError`` if it would exceed ``MAX_MESSAGE_BYTES``)."""
@@ -421,14 +469,28 @@ class GoalMsg(Msg):
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class ClockMsg(Msg):
-    """Lockstep tick ``tick`` at sim time ``t``; ``dt`` is the tick period."""
+    """Lockstep tick ``tick`` at sim time ``t``; ``dt`` is the tick period.
+
+    Optional (omitted on the wire when None):
+
+    * ``accepted``: the drones whose tick ``tick - 1`` plans the sim accepted and is flying, in the
+      scenario's order. An agent plans tick ``tick`` around exactly those plans (it waits for any it does not
+      hold yet), which makes lockstep exact whatever order plans from different publishers arrive in.
+    * ``mission_step``: the mission step in force at this tick (agents switch goals on it).
+    """
 
     TYPE: ClassVar[MsgType] = MsgType.CLOCK
-    _CODECS: ClassVar[dict[str, _Codec]] = {"tick": _Int(), "t": _FLOAT, "dt": _POS}
+    _CODECS: ClassVar[dict[str, _Codec]] = {
+        "tick": _Int(), "t": _FLOAT, "dt": _POS, "accepted": _IdList(nullable=True),
+        "mission_step": _Int(nullable=True),
+    }
+    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"accepted", "mission_step"})
 
     tick: int
     t: float
     dt: float
+    accepted: tuple[str, ...] | None = None
+    mission_step: int | None = None
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -495,11 +557,12 @@ def _decode(data: bytes | bytearray | memoryview) -> Msg:
         if not _is_number(obj[name]):
             raise MessageError("bad_field", f"{name} must be a number")
     body = obj["body"]
-    if not isinstance(body, dict) or set(body) != set(cls._CODECS):
+    required = set(cls._CODECS) - cls._OPTIONAL
+    if not isinstance(body, dict) or not required <= set(body) <= set(cls._CODECS):
         got = sorted(map(str, body)) if isinstance(body, dict) else type(body).__name__
         raise MessageError("bad_keys", f"{cls.TYPE.value} body keys {got} != {sorted(cls._CODECS)}")
-    kwargs = {name: codec.from_wire(name, body[name]) for name, codec in cls._CODECS.items()}
-    return cls(sender=sender, seq=obj["seq"], stamp=obj["stamp"], **kwargs)
+    kwargs = {name: codec.from_wire(name, body.get(name)) for name, codec in cls._CODECS.items()}
+    return cls._from_checked(sender, obj["seq"], obj["stamp"], kwargs)
 
 
 def peek_type(data: bytes) -> str | None:
