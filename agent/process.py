@@ -577,6 +577,9 @@ def run_agent(opts: AgentOptions, config: zenoh.Config, world_source: WorldSourc
     except KeyboardInterrupt:
         log.info("interrupted")
     finally:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):  # already stopping: finish closing
+                signal.signal(sig, signal.SIG_IGN)
         if agent is not None:
             agent.close()
         if not close_with_watchdog(session):

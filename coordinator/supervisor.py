@@ -92,6 +92,7 @@ CHILD_ENV = {
     # buffers (guidance graph) resident: ~13 MB RSS per agent in the bookstore.
     "MALLOC_MMAP_THRESHOLD_": "65536",
 }
+AGENT_EXIT_GRACE_S = 3.0  # after the sim's `done`, before SIGTERM
 AGENT_NICE = 5  # agents yield the CPU to the sim and the router: the lockstep critical path
 _KILL_RE = re.compile(r"^([A-Za-z0-9_-]+)@([0-9]*\.?[0-9]+)$")
 
@@ -592,6 +593,10 @@ class Supervisor:
         for c in self.children:  # last RSS sample of the agents before they are stopped
             st = proc_status(c.pid)
             c.rss_kb_max = max(c.rss_kb_max, st.get("VmRSS", 0))
+        grace = time.monotonic() + AGENT_EXIT_GRACE_S  # agents leave by themselves on `done`
+        for c in self.children:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.popen.wait(max(0.0, grace - time.monotonic()))
         self.stop_all()
         try:
             results: dict[str, Any] = json.loads(self.results_path.read_text(encoding="utf-8"))
