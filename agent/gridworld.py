@@ -2,14 +2,33 @@
 
 `GridWorld` implements the `agent.world.World` protocol on a boolean occupancy grid (unknown = free):
 
-* `distance(points)` — exact Euclidean distance from each point to the nearest occupied voxel *cube*
-  (0 inside one), used by the simulator's strict collision check and the reported `min_obstacle_distance_m`.
-  A feature transform (nearest occupied centre of every voxel) gives a lower bound and a search radius;
-  points whose bound is under EXACT_RANGE_M get the exact minimum over the occupied cubes in that radius
-  (k-d tree over occupied centres). Beyond EXACT_RANGE_M the value is a lower bound (>= EXACT_RANGE_M).
+* `distance(points, exact_below=None)` — Euclidean distance from each point to the nearest occupied voxel
+  *cube* (0 inside one). Exact wherever it is below `exact_below` (default: the constructor's
+  `exact_below_m`, DEFAULT_EXACT_BELOW_M = 0.25 m); above, a lower bound that is itself >= `exact_below`.
+  Used by the simulator's strict collision check (0.1 m), the planner's verification (0.15 m) and the
+  reported `min_obstacle_distance_m`.
 * `clearance(origin, directions, max_range, radius)` — the ray-cast clearance d*(alpha, beta) of AMSwarmX
-  (the length of the static-obstacle polar constraint ||p[k] - p_r|| <= d*), by fixed-step marching of all
-  rays at once through an "inflated" grid cached per radius (an exact binary dilation, see below).
+  (the length of the static-obstacle polar constraint ||p[k] - p_r|| <= d*): the result of fixed-step
+  marching of every ray through an "inflated" grid cached per radius (an exact binary dilation, see below),
+  computed with skipping (below) so that only samples near blocked voxels are looked at.
+
+Distance. D(p) = min over occupied cubes of the point-to-cube distance. Two per-map tables (built lazily on
+the first `distance` call):
+
+* the squared distance D^2 at every voxel *corner* (an integer in voxel^2 units: a 2x2x2 minimum of the
+  squared EDT of the voxel centres; uint16, saturating). Lower bound for p in voxel v with fractional
+  position f in [0, 1)^3: |x|^2 - D(x)^2 = max over occupied y of (2 x.y - |y|^2) is convex, so Jensen over
+  the trilinear weights w_i(f) of the 8 corners c_i gives
+
+      D(p)^2  >=  sum_i w_i D(c_i)^2 - res^2 sum_axes f (1 - f),
+
+  together with D(p) >= min_i D(c_i) (the voxel cube's distance). Off-grid points use the distance to the
+  grid box. Above a flat floor the bound is within ~0.5 cm of D at drone heights.
+* the occupancy grid padded by 2 ceil(T / res) + 2 free voxels. Points whose bound is below T = exact_below
+  get the exact minimum over every occupied voxel whose cube lies within T of their voxel's cube (one
+  gather of a fixed offset table, 275 offsets for T = 2.5 voxels): any cube nearer than T is among them,
+  so the minimum is exact when it is below T, and D >= T otherwise. exact_below above
+  LATTICE_MAX_VOXELS * res uses a k-d tree over the occupied centres instead.
 
 Clearance error bound (res = voxel size, h = `ray_step`, default res / 4). A voxel is *blocked* for radius r
 when the exact distance of its centre to occupied space is < r + res / 2 (for axis-aligned geometry this
@@ -27,12 +46,22 @@ res 0.1 m, h 0.025 m — inside the planner's `obstacle_margin` of 0.05 m). Alon
 obstacle head-on the result is therefore never longer than the true clearance by more than about
 penetration + h; for grazing rays an along-the-ray bound does not exist for any radius error (the tangent
 length is ill-conditioned), which is why the bound is stated on the radius.
+
+Skipping (the result is the fixed-step marcher's, sample for sample). Per radius a uint8 table holds, for
+every voxel of the padded inflated grid, 1 + J (0 when blocked), J = the number of ray steps h certainly
+shorter than the distance from the voxel's cube to the nearest blocked cube (a 3x3x3 minimum of the squared
+EDT of the blocked centres). Any sample within J steps of a sample in that voxel is then free. Every
+RAY_COARSE_STRIDE-th sample is looked up; a stretch between two such samples is certified when the reach
+of the samples so far (running maximum of index + J) meets the next one's reach back; only the samples of
+uncertified stretches before the first blocked coarse sample are looked up individually. Off-grid samples
+are clamped onto the padded grid's outermost layer, which is always free (and no nearer to blocked cubes).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -49,18 +78,62 @@ FACE_HALF = 0.5  # inradius of a unit cube
 PENETRATION_VOXELS = SQRT3_HALF - FACE_HALF  # free-voxel point may be this many voxels inside r
 RADIUS_EXCESS = SQRT3_HALF + FACE_HALF  # blocked-voxel point is at most r + this many voxels away
 DEFAULT_STEP_FRACTION = 0.25  # ray_step = res * this
-DEFAULT_NEIGHBOURS = 16  # nearest occupied centres fetched per exact distance query
+DEFAULT_EXACT_BELOW_M = 0.25  # distances below this are exact by default; beyond, a lower bound
+EXACT_RANGE_M = DEFAULT_EXACT_BELOW_M  # (former name)
+LATTICE_MAX_VOXELS = 6.0  # exact searches up to this many voxels gather an offset table; beyond, k-d tree
+DEFAULT_NEIGHBOURS = 16  # nearest occupied centres fetched per k-d tree query
 SEARCH_SLACK_VOXELS = 1e-6  # widen exact-search balls against float rounding
 FLOAT_TOL_VOXELS = 1e-9  # geometric comparisons tolerate this much float noise (in voxels)
-EXACT_RANGE_M = 0.5  # distances below this are exact; beyond, a lower bound
-EXIT_MARGIN_VOXELS = 1e-6  # rays stop this far (in voxels) inside the padded grid's faces
+BOUND_REL_TOL = 1e-12  # the distance lower bound is shrunk by this (relative) against float rounding
 RADIUS_KEY_DECIMALS = 9  # inflated grids are cached per radius rounded to this many decimals
+RAY_COARSE_STRIDE = 8  # clearance looks up every this-many-th sample first
+SKIP_REL_TOL = 1e-7  # skip distances are shrunk by this (relative): unit directions, float rounding
+UNIT_DIRECTION_TOL = 1e-9  # |direction| above 1 + this: no skipping (plain fixed-step march)
+MAX_SKIP_STEPS = 254  # skip table is uint8 (1 + J, 0 = blocked)
+SQ_DIST_CAP = np.iinfo(np.uint16).max  # squared corner distances saturate here (255 voxels)
 
 
 def _point_to_cubes(points: Array, centres: Array, half: float) -> Array:
     """Euclidean distance from points (..., 3) to axis-aligned cubes of half-size `half` at `centres`."""
     q = np.maximum(np.abs(points - centres) - half, 0.0)
     return np.sqrt(np.einsum("...i,...i->...", q, q))
+
+
+def _squared_edt(free: BoolGrid) -> NDArray[np.int64]:
+    """Squared Euclidean distance (voxel^2, exact integers) from every voxel centre to the nearest False."""
+    edt = ndimage.distance_transform_edt(free)
+    return np.rint(edt * edt).astype(np.int64)
+
+
+class _DistanceTables(NamedTuple):
+    corner_sq: NDArray[np.uint16]  # raveled (nx+1, ny+1, nz+1) squared corner distances, voxel^2
+    corner_offsets: NDArray[np.intp]  # (8, 1) flat offsets of a voxel's corners from its lowest corner
+    corner_strides: Array  # (3,) flat strides of the corner lattice (float: a BLAS dot of voxel indices)
+
+
+class _Lattice(NamedTuple):
+    occ: NDArray[np.bool_]  # raveled occupancy padded by `pad`
+    pad: int
+    strides: NDArray[np.intp]  # (3,)
+
+
+class _OffsetTable(NamedTuple):
+    flat: NDArray[np.intp]  # (K,) flat offsets into the padded occupancy
+    cols: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]  # per-axis columns into (m, 3 (2R+1))
+    span: Array  # (2R+1,) offsets -R..R
+
+
+class _RayField(NamedTuple):
+    skip: NDArray[np.uint8]  # raveled padded grid: 0 blocked, else 1 + certified free steps
+    strides: Array  # (3,) flat strides (float: a BLAS dot of voxel indices)
+    top: Array  # (3, 1, 1) highest voxel coordinate (samples are clamped into [0, top])
+    shift: Array  # (3,) padded-voxel coordinates of world (0, 0, 0)
+
+
+class _CoarsePlan(NamedTuple):
+    t: Array  # (C, 1) coarse sample parameters c * stride * h
+    fine_t: Array  # (stride, C_cached) parameters (c * stride + j) h, j = 1 .. stride, of stretch c's samples
+    fine_prev_t: Array  # (stride, C_cached) the parameter one step before each of those
 
 
 class GridWorld:
@@ -73,6 +146,7 @@ class GridWorld:
         resolution: float,
         bounds: tuple[ArrayLike, ArrayLike] | None = None,
         ray_step: float | None = None,
+        exact_below_m: float = DEFAULT_EXACT_BELOW_M,
     ) -> None:
         occ = np.asarray(occupied, dtype=bool)
         if occ.ndim != 3 or min(occ.shape) < 1:
@@ -86,6 +160,7 @@ class GridWorld:
         self._occ = occ.copy()
         self._occ.setflags(write=False)
         self._res = res
+        self._inv_res = 1.0 / res
         self._origin = org
         self._origin.setflags(write=False)
         extent_hi = org + res * np.asarray(occ.shape, dtype=np.float64)
@@ -105,14 +180,24 @@ class GridWorld:
         if not 0.0 < step <= res * FACE_HALF:
             raise ValueError(f"ray_step must be in (0, resolution / 2] (got {ray_step})")
         self._step = step
-        idx = np.argwhere(self._occ)
-        self._occ_centres = org + (idx + 0.5) * res
-        self._tree = cKDTree(self._occ_centres) if len(idx) else None
-        self._centres_sentinel = np.vstack([self._occ_centres, np.full((1, 3), np.inf)])
+        exact = float(exact_below_m)
+        if not (exact >= 0.0 and math.isfinite(exact)):
+            raise ValueError(f"exact_below_m must be a finite number >= 0 (got {exact_below_m})")
+        self._exact_below = exact
+        self._empty = not bool(self._occ.any())
+        self._grid_hi = extent_hi
+        self._top_voxel_col = (np.asarray(occ.shape, dtype=np.float64) - 1.0)[:, None]
+        self._origin_vox = (org / res)[:, None]  # grid origin in voxel units, (3, 1)
         self._float_tol = FLOAT_TOL_VOXELS * res
+        # Lazy per-map / per-radius tables.
+        self._dist_tables: _DistanceTables | None = None
+        self._lattice: _Lattice | None = None
+        self._offset_tables: dict[float, _OffsetTable] = {}
+        self._tree: cKDTree | None = None
+        self._occ_centres: Array | None = None
         self._inflated_cache: dict[float, tuple[BoolGrid, int]] = {}
-        self._feature_cache: tuple[NDArray[np.int32], int] | None = None
-        self._t_cache = np.zeros(0)
+        self._ray_cache: dict[float, _RayField] = {}
+        self._coarse_plans: dict[int, _CoarsePlan] = {}
 
     # ------------------------------------------------------------------ construction
 
@@ -186,6 +271,11 @@ class GridWorld:
         return self._step
 
     @property
+    def exact_below(self) -> float:
+        """Default threshold (m) under which `distance` is exact."""
+        return self._exact_below
+
+    @property
     def penetration_bound(self) -> float:
         """How far inside `radius` a returned clearance segment may reach (module docstring)."""
         return PENETRATION_VOXELS * self._res + 0.5 * self._step
@@ -195,88 +285,179 @@ class GridWorld:
         """Clearance is at least the exact clearance for radius + this, minus one ray step."""
         return RADIUS_EXCESS * self._res
 
-    # ------------------------------------------------------------------ point queries
+    def memory_bytes(self) -> int:
+        """Bytes held by the lazily built query tables so far (not counting the occupancy grid itself)."""
+        total = 0
+        if self._dist_tables is not None:
+            total += self._dist_tables.corner_sq.nbytes
+        if self._lattice is not None:
+            total += self._lattice.occ.nbytes
+        total += sum(t.flat.nbytes * 4 for t in self._offset_tables.values())
+        total += sum(b.nbytes for b, _ in self._inflated_cache.values())
+        total += sum(f.skip.nbytes for f in self._ray_cache.values())
+        if self._occ_centres is not None:
+            total += 2 * self._occ_centres.nbytes  # centres and (about) the tree
+        return total
 
-    def _indices(self, points: Array) -> NDArray[np.intp]:
-        return np.floor((points - self._origin) / self._res).astype(np.intp)
+    # ------------------------------------------------------------------ point queries
 
     def occupied_at(self, points: ArrayLike) -> NDArray[np.bool_]:
         """(N,) True where a point lies in an occupied voxel (outside the grid: False)."""
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        idx = self._indices(p)
+        idx = np.floor((p - self._origin) / self._res).astype(np.intp)
         inside = np.all((idx >= 0) & (idx < np.asarray(self._occ.shape)), axis=1)
         out = np.zeros(p.shape[0], dtype=bool)
         i = idx[inside]
         out[inside] = self._occ[i[:, 0], i[:, 1], i[:, 2]]
         return out
 
-    def distance(self, points: ArrayLike) -> Array:
+    def distance(self, points: ArrayLike, exact_below: float | None = None) -> Array:
         """(N,) Euclidean distance from points (N, 3) to the nearest occupied voxel cube; 0 inside one.
 
-        Exact whenever the distance is below EXACT_RANGE_M; beyond it, a lower bound that is itself
-        >= EXACT_RANGE_M (within about sqrt(3) * res of the exact value). inf when nothing is occupied.
+        Exact wherever the distance is below `exact_below` (default `self.exact_below`, 0.25 m unless the
+        constructor says otherwise); elsewhere a lower bound that is itself >= `exact_below` (the convexity
+        bound of the module docstring: within res * sqrt(3) of the exact value, typically within a few mm).
+        inf when nothing is occupied.
         """
-        p = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        if self._tree is None:
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim != 2:
+            p = p.reshape(-1, 3)
+        if self._empty:
             return np.full(p.shape[0], np.inf)
-        out, radius = self._bounds_for_search(p)
-        near = np.nonzero(out < EXACT_RANGE_M)[0]
+        thr = self._exact_below if exact_below is None else float(exact_below)
+        if not thr >= 0.0:
+            raise ValueError(f"exact_below must be >= 0 (got {exact_below})")
+        tab = self._distance_tables()
+        # Axis-major (3, N) layout: long inner loops for the small per-point arithmetic.
+        q = p.T * self._inv_res
+        q -= self._origin_vox
+        v = np.floor(q)
+        f2 = np.empty((3, 2, p.shape[0]))  # trilinear weights per axis: 1 - f, f
+        np.subtract(q, v, out=f2[:, 1])
+        np.subtract(1.0, f2[:, 1], out=f2[:, 0])
+        rows = None
+        if v.min() < 0.0 or bool((v > self._top_voxel_col).any()):  # some points off the grid
+            rows = np.nonzero(((v < 0.0) | (v > self._top_voxel_col)).any(axis=0))[0]
+            np.minimum(np.maximum(v, 0.0), self._top_voxel_col, out=v)
+        base = (tab.corner_strides @ v).astype(np.intp)
+        sq = tab.corner_sq.take(base + tab.corner_offsets)  # (8, N) squared corner distances, voxel^2
+        wts = f2[0][:, None, None, :] * f2[1][None, :, None, :]
+        wts = (wts * f2[2][None, None, :, :]).reshape(8, -1)
+        wts *= sq
+        bound_sq = wts.sum(axis=0)
+        f2[:, 0] *= f2[:, 1]
+        bound_sq -= f2[:, 0].sum(axis=0)  # Jensen gap: sum over axes of f (1 - f)
+        np.maximum(bound_sq, sq.min(axis=0), out=bound_sq)  # and the voxel cube's own distance
+        out = np.sqrt(bound_sq, out=bound_sq)
+        out *= self._res * (1.0 - BOUND_REL_TOL)
+        if rows is not None:  # points off the grid: the distance to the grid box bounds D below
+            gap = np.maximum(np.maximum(self._origin - p[rows], p[rows] - self._grid_hi), 0.0)
+            out[rows] = np.sqrt(np.einsum("ij,ij->i", gap, gap)) * (1.0 - BOUND_REL_TOL)
+        near = np.nonzero(out < thr)[0]
         if len(near):
-            out[near] = self._exact(p[near], radius[near])
+            out[near] = self._exact_near(p[near], thr)
         return out
 
-    def _features(self) -> tuple[NDArray[np.int32], int]:
-        """Flat index of the occupied centre nearest to each voxel of the grid padded by `pad` (lazy)."""
-        if self._feature_cache is None:
-            pad = int(math.ceil(EXACT_RANGE_M / self._res)) + 2
-            occ = np.pad(self._occ, pad, mode="constant", constant_values=False)
-            idx = ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
-            feat = np.ravel_multi_index(tuple(idx), occ.shape).astype(np.int32)
-            feat.setflags(write=False)
-            self._feature_cache = (feat, pad)
-        return self._feature_cache
+    def _distance_tables(self) -> _DistanceTables:
+        """Squared corner distances (lazy; module docstring)."""
+        if self._dist_tables is None:
+            nx, ny, nz = self.shape
+            big = np.int64(SQ_DIST_CAP)
+            e2 = np.full((nx + 2, ny + 2, nz + 2), big, dtype=np.int64)
+            e2[1:-1, 1:-1, 1:-1] = np.minimum(_squared_edt(~self._occ), big)
+            # Corner c touches voxels c - s, s in {0, 1}^3 (corner index c is voxel index c + 1 - s in e2).
+            corner = e2[1:, 1:, 1:][: nx + 1, : ny + 1, : nz + 1].copy()
+            for sx in (0, 1):
+                for sy in (0, 1):
+                    for sz in (0, 1):
+                        np.minimum(
+                            corner,
+                            e2[1 - sx : 2 - sx + nx, 1 - sy : 2 - sy + ny, 1 - sz : 2 - sz + nz],
+                            out=corner,
+                        )
+            corner_sq = corner.astype(np.uint16).ravel()
+            corner_sq.setflags(write=False)
+            cs = np.array([(ny + 1) * (nz + 1), nz + 1, 1], dtype=np.intp)
+            bits = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.intp)
+            self._dist_tables = _DistanceTables(corner_sq, (bits @ cs)[:, None], cs.astype(np.float64))
+        return self._dist_tables
 
-    def _bounds_for_search(self, p: Array) -> tuple[Array, Array]:
-        """Lower bound on D(p) and the radius around p holding the centre of every cube that can be nearest.
+    def _exact_near(self, p: Array, thr: float) -> Array:
+        """Exact D(p) where it is below `thr`; `thr` (a lower bound) where it is not."""
+        reach = thr * self._inv_res
+        if reach > LATTICE_MAX_VOXELS:
+            return self._exact_tree(p, thr)
+        lat = self._padded_lattice(reach)
+        table = self._offset_table(reach)
+        q = p - self._origin
+        q *= self._inv_res
+        v = np.floor(q)
+        f = q - v
+        base = (v.astype(np.intp) + lat.pad) @ lat.strides
+        occ = lat.occ.take(base[:, None] + table.flat)  # (m, K) occupied candidates
+        # Point-to-interval distance per axis: max(k - f, f - (k + 1), 0), squared, for k = -R..R.
+        k = table.span
+        g = np.maximum(np.maximum(k - f[:, :, None], f[:, :, None] - (k + 1.0)), 0.0)
+        g *= g
+        g = g.reshape(len(p), -1)
+        cx, cy, cz = table.cols
+        d2 = g[:, cx] + g[:, cy]
+        d2 += g[:, cz]
+        d2[~occ] = np.inf
+        d = np.sqrt(d2.min(axis=1)) * self._res
+        return np.where(d < thr, d, thr)
 
-        With v the voxel of p (clipped to the padded grid), c_v its centre and f the occupied centre nearest
-        to c_v (at e = |c_v - f|): every occupied centre is >= e - |p - c_v| from p, a cube is no nearer than
-        its centre minus sqrt(3)/2 res, and D(p) <= dist(p, cube f) =: U, so candidates lie within
-        U + sqrt(3)/2 res.
-        Points outside the padded grid are >= EXACT_RANGE_M from the grid box, which bounds them below too.
-        """
-        feat, pad = self._features()
-        res = self._res
-        shape = np.asarray(feat.shape)
-        v = np.clip(np.floor((p - self._origin) / res).astype(np.intp) + pad, 0, shape - 1)
-        f = np.stack(np.unravel_index(feat[v[:, 0], v[:, 1], v[:, 2]], feat.shape), axis=1)
-        c_v = self._origin + (v - pad + 0.5) * res
-        c_f = self._origin + (f - pad + 0.5) * res
-        e = np.linalg.norm(c_v - c_f, axis=1)
-        lower = e - np.linalg.norm(p - c_v, axis=1) - SQRT3_HALF * res
-        grid_hi = self._origin + res * np.asarray(self._occ.shape)
-        box = np.linalg.norm(np.maximum(np.maximum(self._origin - p, p - grid_hi), 0.0), axis=1)
-        upper = _point_to_cubes(p, c_f, FACE_HALF * res)
-        radius = upper + (SQRT3_HALF + SEARCH_SLACK_VOXELS) * res
-        return np.maximum(np.maximum(lower, box), 0.0), radius
+    def _padded_lattice(self, reach: float) -> _Lattice:
+        """Occupancy padded far enough for the offset table of `reach` voxels around any near point."""
+        need = 2 * int(math.ceil(reach)) + 2
+        if self._lattice is None or self._lattice.pad < need:
+            occ = np.pad(self._occ, need, mode="constant", constant_values=False)
+            strides = np.array([occ.shape[1] * occ.shape[2], occ.shape[2], 1], dtype=np.intp)
+            flat = occ.ravel()
+            flat.setflags(write=False)
+            self._lattice = _Lattice(flat, need, strides)
+            self._offset_tables = {}  # flat offsets depend on the padding
+        return self._lattice
 
-    def _exact(self, p: Array, search_radius: Array) -> Array:
-        """Exact point-to-cubes distance: minimum over occupied cubes with centres within `search_radius`.
+    def _offset_table(self, reach: float) -> _OffsetTable:
+        """Voxel offsets whose cube is within `reach` voxels of the origin cube (cube-to-cube distance)."""
+        key = round(reach, RADIUS_KEY_DECIMALS)
+        lat = self._lattice
+        assert lat is not None
+        hit = self._offset_tables.get(key)
+        if hit is None:
+            r = int(math.ceil(reach))
+            span = np.arange(-r, r + 1)
+            offs = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
+            gap = np.maximum(np.abs(offs) - 1, 0)
+            offs = offs[np.einsum("ij,ij->i", gap, gap) < reach * reach + FLOAT_TOL_VOXELS]
+            width = 2 * r + 1
+            cols = tuple((offs[:, a] + r + a * width).astype(np.intp) for a in range(3))
+            hit = _OffsetTable(offs @ lat.strides, cols, span.astype(np.float64))  # type: ignore[arg-type]
+            self._offset_tables[key] = hit
+        return hit
 
-        The k nearest centres (one array call) settle every point whose k-th neighbour lies beyond its radius;
-        the rest (points with many equidistant candidates, e.g. far above a floor) get a ball search.
-        """
-        assert self._tree is not None
+    def _exact_tree(self, p: Array, thr: float) -> Array:
+        """`_exact_near` for large thresholds by k-d tree: minimum over cubes with centres in reach."""
+        if self._tree is None:
+            self._occ_centres = self._origin + (np.argwhere(self._occ) + 0.5) * self._res
+            self._tree = cKDTree(self._occ_centres)
+        centres = self._occ_centres
+        assert centres is not None
         half = FACE_HALF * self._res
-        k = min(DEFAULT_NEIGHBOURS, len(self._occ_centres))
-        dist, idx = self._tree.query(p, k=k, distance_upper_bound=float(search_radius.max()))
+        radius = thr + (SQRT3_HALF + SEARCH_SLACK_VOXELS) * self._res  # every cube nearer than thr
+        k = min(DEFAULT_NEIGHBOURS, len(centres))
+        dist, idx = self._tree.query(p, k=k, distance_upper_bound=radius)
         dist = dist.reshape(len(p), k)
-        idx = idx.reshape(len(p), k)  # missing neighbours have index len(centres): the inf sentinel row
-        d = _point_to_cubes(p[:, None, :], self._centres_sentinel[idx], half).min(axis=1)
-        for i in np.nonzero(dist[:, -1] <= search_radius)[0]:
-            ball = self._tree.query_ball_point(p[i], search_radius[i])
-            d[i] = _point_to_cubes(p[i], self._occ_centres[ball], half).min()
-        return d
+        idx = idx.reshape(len(p), k)
+        padded = np.vstack([centres, np.full((1, 3), np.inf)])  # missing neighbours index the inf row
+        d = _point_to_cubes(p[:, None, :], padded[idx], half).min(axis=1)
+        # Fetched centres beyond min + circumradius cannot hold a nearer cube; otherwise search the ball.
+        slack = (SQRT3_HALF + SEARCH_SLACK_VOXELS) * self._res
+        for i in np.nonzero(dist[:, -1] <= np.minimum(d, thr) + slack)[0]:
+            ball = self._tree.query_ball_point(p[i], radius)
+            d[i] = _point_to_cubes(p[i], centres[ball], half).min()
+        return np.where(d < thr, d, thr)
 
     # ------------------------------------------------------------------ ray casting (d*)
 
@@ -299,7 +480,7 @@ class GridWorld:
         structure = centre_to_cube < threshold - self._float_tol
         pad = reach + 1  # the outermost padded layer is always free
         occ = np.pad(self._occ, pad, mode="constant", constant_values=False)
-        blocked = ndimage.binary_dilation(occ, structure=structure) if self._tree is not None else occ
+        blocked = ndimage.binary_dilation(occ, structure=structure) if not self._empty else occ
         blocked.setflags(write=False)
         self._inflated_cache[key] = (blocked, pad)
         return blocked, pad
@@ -310,6 +491,31 @@ class GridWorld:
         nx, ny, nz = self.shape
         return blocked[pad : pad + nx, pad : pad + ny, pad : pad + nz]
 
+    def _ray_field(self, radius: float) -> _RayField:
+        """Skip table of the padded inflated grid for `radius` (lazy, cached per radius)."""
+        key = round(float(radius), RADIUS_KEY_DECIMALS)
+        hit = self._ray_cache.get(key)
+        if hit is not None:
+            return hit
+        blocked, pad = self._inflated_padded(radius)
+        if blocked.any():
+            # Squared cube-to-blocked-cube distance: 3x3x3 minimum of the squared centre EDT (per axis,
+            # max(|k| - 1, 0) = min over s in {-1, 0, 1} of |k - s|). Outside the grid it only grows.
+            cube_sq = ndimage.minimum_filter(_squared_edt(~blocked), size=3, mode="nearest")
+            steps = np.ceil(np.sqrt(cube_sq) * (self._res / self._step) * (1.0 - SKIP_REL_TOL)) - 1.0
+            skip = (np.clip(steps, 0.0, MAX_SKIP_STEPS) + 1.0).astype(np.uint8)
+            skip[blocked] = 0
+        else:
+            skip = np.full(blocked.shape, MAX_SKIP_STEPS + 1, dtype=np.uint8)
+        shape = blocked.shape
+        flat = skip.ravel()
+        flat.setflags(write=False)
+        strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.float64)
+        top = (np.asarray(shape, dtype=np.float64) - 1.0)[:, None, None]
+        field = _RayField(flat, strides, top, pad - self._origin * self._inv_res)
+        self._ray_cache[key] = field
+        return field
+
     def clearance(
         self, origin: ArrayLike, directions: ArrayLike, max_range: ArrayLike | float, radius: float
     ) -> Array:
@@ -318,7 +524,9 @@ class GridWorld:
         The last sample (every `ray_step`, the final one exactly at max_range) before the first sample in a
         voxel blocked for `radius`; 0 when the origin's voxel is blocked. Error bound: module docstring.
         """
-        dirs = np.atleast_2d(np.asarray(directions, dtype=np.float64))
+        dirs = np.asarray(directions, dtype=np.float64)
+        if dirs.ndim != 2:
+            dirs = dirs.reshape(-1, 3)
         n = dirs.shape[0]
         if np.ndim(max_range) == 0:
             rng = np.full(n, max(float(max_range), 0.0))  # type: ignore[arg-type]
@@ -326,58 +534,67 @@ class GridWorld:
             rng = np.maximum(np.asarray(max_range, dtype=np.float64).reshape(n), 0.0)
         if n == 0:
             return rng
-        blocked, pad = self._inflated_padded(radius)
-        shape = blocked.shape
-        # Continuous voxel coordinates in the padded grid: origins (1, 3) or (N, 3), directions (N, 3).
-        o_vox = (np.asarray(origin, dtype=np.float64).reshape(-1, 3) - self._origin) * (1.0 / self._res) + pad
-        d_vox = dirs * (1.0 / self._res)
-        # Beyond the padded grid every point is farther than the inflation from occupied voxels (free), so
-        # march each ray only until it leaves the grid (slab exit, kept a little inside the last voxel).
-        far_face = np.asarray(shape, dtype=np.float64) - EXIT_MARGIN_VOXELS
-        inside = np.broadcast_to(((o_vox >= 0.0) & (o_vox < far_face)).all(axis=1), (n,))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            exit_t = np.where(d_vox > 0.0, far_face - o_vox, EXIT_MARGIN_VOXELS - o_vox) / d_vox
-        exit_t[d_vox == 0.0] = np.inf
-        limit = np.minimum(rng, np.maximum(exit_t.min(axis=1), 0.0))
-        if not inside.all():  # park the outside origins on a valid voxel; they are redone below
-            limit *= inside
-            o_vox = np.where(inside[:, None], o_vox, 0.0)
+        field = self._ray_field(radius)
         h = self._step
-        n_steps = int(limit.max() / h) + 2  # samples 0, h, 2h, ... and the last one clipped onto the limit
-        t = np.minimum(self._sample_t(n_steps), limit[:, None])  # (N, S)
-        # Flat index of each sample's voxel, one axis at a time (cheaper than an (N, S, 3) array).
-        flat = (t * d_vox[:, 0:1] + o_vox[:, 0:1]).astype(np.intp)
-        flat *= shape[1] * shape[2]
-        flat += (t * d_vox[:, 1:2] + o_vox[:, 1:2]).astype(np.intp) * shape[2]
-        flat += (t * d_vox[:, 2:3] + o_vox[:, 2:3]).astype(np.intp)
-        hit = blocked.ravel()[flat]  # (N, S)
-        rows = np.arange(n)
-        first = hit.argmax(axis=1)
-        result = np.where(hit[rows, first], t[rows, np.maximum(first - 1, 0)], rng)
-        if not inside.all():  # rare: origins outside the padded grid take the general (clipped) path
-            out = np.nonzero(~inside)[0]
-            o_out = (np.asarray(origin, dtype=np.float64).reshape(-1, 3) - self._origin) / self._res + pad
-            o_out = np.broadcast_to(o_out, (n, 3))[out]
-            result[out] = self._clearance_clipped(o_out, d_vox[out], rng[out], blocked)
-        return result
+        # Axis-major padded-voxel coordinates: position of sample t of ray r is o[:, r] + t * d[:, r].
+        o = np.asarray(origin, dtype=np.float64)
+        per_ray = o.ndim > 1
+        if per_ray:
+            o_vox = np.multiply(o.reshape(n, 3).T, self._inv_res, order="C")
+            o_vox += field.shift[:, None]
+            o_b = o_vox[:, None, :]
+        else:
+            o_b = (o.reshape(3) * self._inv_res + field.shift)[:, None, None]
+        d = np.multiply(dirs.T, self._inv_res, order="C")  # (3, n)
+        # Skipping needs |direction| <= 1 (then a step of h moves no farther than h); else every sample.
+        unit = float(np.einsum("ij,ij->i", dirs, dirs).max()) <= 1.0 + UNIT_DIRECTION_TOL
+        stride = RAY_COARSE_STRIDE if unit else 1
+        last = int(math.ceil(float(rng.max()) / h))  # index of the farthest ray's sample at max_range
+        plan = self._coarse_plan(-(-last // stride) + 1, stride)
+        skip = self._lookup(field, np.minimum(plan.t, rng), d[:, None, :], o_b)  # (C, n) coarse samples
+        free_t = np.full(n, np.inf)  # per ray: time of the sample before the first blocked one (inf: none)
+        if stride > 1:
+            # Stretch c (fine samples c * stride + 1 .. (c + 1) * stride) is certified free when the skips of
+            # its ends reach over it: J_c + J_{c+1} >= stride - 1, i.e. skip_c + skip_{c+1} >= stride + 1.
+            # Only uncertified stretches before the first blocked coarse sample are looked up per sample.
+            uncertified = np.add(skip[:-1], skip[1:], dtype=np.int16) <= stride
+            seen_blocked = np.logical_or.accumulate(skip == 0, axis=0)
+            cols, rows = np.nonzero(np.greater(uncertified, seen_blocked[:-1]))
+            if len(rows):
+                t = np.minimum(plan.fine_t[:, cols], rng[rows])  # (stride, P) samples of those stretches
+                o_f = o_vox[:, None, rows] if per_ray else o_b
+                blocked = self._lookup(field, t, d[:, None, rows], o_f) == 0
+                before = np.where(blocked, plan.fine_prev_t[:, cols], np.inf).min(axis=0)
+                np.minimum.at(free_t, rows, before)
+        else:
+            blocked = skip == 0
+            at = blocked.argmax(axis=0)
+            free_t = np.where(blocked[at, np.arange(n)], np.maximum(at - 1, 0) * h, np.inf)
+        if not skip[0].all():
+            free_t[skip[0] == 0] = 0.0  # origin blocked
+        return np.minimum(free_t, rng, out=free_t)  # none blocked: max_range
 
-    def _sample_t(self, n_steps: int) -> Array:
-        """Sample parameters 0, h, 2h, ... (cached, grown on demand)."""
-        if len(self._t_cache) < n_steps:
-            self._t_cache = np.arange(max(n_steps, 2 * len(self._t_cache))) * self._step
-        return self._t_cache[:n_steps]
+    @staticmethod
+    def _lookup(field: _RayField, t: Array, d: Array, o: Array) -> NDArray[np.uint8]:
+        """Skip values (S, m) at padded-voxel positions o + t d (t: (S, m), d: (3, 1, m)), clamped."""
+        pos = np.empty((3, *t.shape))
+        np.multiply(t, d, out=pos)
+        pos += o
+        np.maximum(pos, 0.0, out=pos)
+        np.minimum(pos, field.top, out=pos)
+        np.floor(pos, out=pos)
+        flat = field.strides @ pos.reshape(3, -1)
+        return field.skip.take(flat.astype(np.intp)).reshape(t.shape)
 
-    def _clearance_clipped(self, o_vox: Array, d_vox: Array, rng: Array, blocked: BoolGrid) -> Array:
-        """`clearance` for origins outside the padded grid: sample the whole range, clip onto the free rim."""
-        h = self._step
-        n = len(rng)
-        n_steps = int(math.ceil(float(rng.max()) / h)) + 1
-        t = np.minimum(np.arange(n_steps) * h, rng[:, None])
-        coords = o_vox[:, None, :] + t[:, :, None] * d_vox[:, None, :]
-        ijk = np.clip(coords, 0, np.asarray(blocked.shape) - 1).astype(np.intp)
-        hit = blocked[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
-        rows = np.arange(n)
-        first = hit.argmax(axis=1)
-        any_hit = hit[rows, first]
-        last_free = t[rows, np.maximum(first - 1, 0)]
-        return np.where(any_hit, np.where(first > 0, last_free, 0.0), rng)
+    def _coarse_plan(self, n_coarse: int, stride: int) -> _CoarsePlan:
+        """Sample tables for `n_coarse` coarse samples (cached per stride, grown on demand)."""
+        plan = self._coarse_plans.get(stride)
+        if plan is None or plan.t.shape[0] < n_coarse:
+            size = max(n_coarse, 2 * plan.t.shape[0] if plan is not None else 64)
+            idx = np.arange(size) * stride
+            fine = idx[None, :] + np.arange(1, stride + 1)[:, None]
+            plan = _CoarsePlan(
+                t=(idx * self._step)[:, None], fine_t=fine * self._step, fine_prev_t=(fine - 1) * self._step
+            )
+            self._coarse_plans[stride] = plan
+        return _CoarsePlan(plan.t[:n_coarse], plan.fine_t, plan.fine_prev_t)

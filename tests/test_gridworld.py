@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.gridworld import EXACT_RANGE_M, GridWorld
+from agent.gridworld import DEFAULT_EXACT_BELOW_M, GridWorld
 from agent.world import AnalyticWorld, Box, World, segment_free
 
 RES = 0.1
@@ -136,31 +136,68 @@ def test_empty_world_is_free_everywhere() -> None:
 # ---------------------------------------------------------------- distance
 
 
-def test_distance_matches_analytic_near_and_bounds_it_far(scene: tuple[GridWorld, AnalyticWorld]) -> None:
+@pytest.mark.parametrize("exact_below", [None, 0.5, 1.0])  # default 0.25 m; offset table; k-d tree
+def test_distance_matches_analytic_near_and_bounds_it_far(
+    scene: tuple[GridWorld, AnalyticWorld], exact_below: float | None
+) -> None:
     grid, exact = scene
-    pts = np.random.default_rng(1).uniform((-3, -3, -1), (3, 3, 3), size=(3000, 3))
-    d_grid = grid.distance(pts)
+    thr = DEFAULT_EXACT_BELOW_M if exact_below is None else exact_below
+    assert grid.exact_below == DEFAULT_EXACT_BELOW_M
+    pts = np.random.default_rng(1).uniform((-3, -3, -1), (3, 3, 3), size=(6000, 3))
+    d_grid = grid.distance(pts, exact_below=exact_below)
     d_true = np.maximum(exact.distance(pts), 0.0)
-    near = d_true < EXACT_RANGE_M
+    near = d_true < thr
     assert near.sum() > 200
     np.testing.assert_allclose(d_grid[near], d_true[near], atol=FLOAT_TOL)
     assert np.all(d_grid[~near] <= d_true[~near] + FLOAT_TOL)  # a lower bound beyond the exact range
-    assert np.all(d_grid[~near] >= EXACT_RANGE_M - FLOAT_TOL)
+    assert np.all(d_grid[~near] >= thr - FLOAT_TOL)
     in_grid = np.all((pts >= LO) & (pts <= HI), axis=1) & ~near
     assert np.all(d_grid[in_grid] >= d_true[in_grid] - np.sqrt(3.0) * RES)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(boxes=boxes_st, points=st.lists(point_st, min_size=1, max_size=20))
-def test_distance_property(boxes: list[Box], points: list[tuple[float, float, float]]) -> None:
+@given(
+    boxes=boxes_st,
+    points=st.lists(point_st, min_size=1, max_size=20),
+    exact_below=st.sampled_from([None, 0.0, 0.1, 0.5]),
+)
+def test_distance_property(
+    boxes: list[Box], points: list[tuple[float, float, float]], exact_below: float | None
+) -> None:
     grid = GridWorld.from_boxes(boxes, LO, HI, RES)
     p = np.array(points)
-    d_grid = grid.distance(p)
+    thr = DEFAULT_EXACT_BELOW_M if exact_below is None else exact_below
+    d_grid = grid.distance(p, exact_below=exact_below)
     d_true = np.maximum(_analytic(boxes).distance(p), 0.0)
-    near = d_true < EXACT_RANGE_M
+    near = d_true < thr
     np.testing.assert_allclose(d_grid[near], d_true[near], atol=FLOAT_TOL)
     assert np.all(d_grid <= d_true + FLOAT_TOL)
+    assert np.all(d_grid >= np.minimum(d_true, thr) - FLOAT_TOL)
     assert np.all(d_grid >= 0.0)
+
+
+def test_distance_bound_is_tight_above_a_floor() -> None:
+    # Above an occupied floor (z in [0, 0.1]) D = z - 0.1; beyond the exact range the convexity bound is
+    # sqrt(D^2 - res^2 (fx (1 - fx) + fy (1 - fy))) >= sqrt(D^2 - res^2 / 2): within 9 mm at drone heights.
+    grid = GridWorld.from_boxes([], LO, HI, RES, floor=True)
+    gen = np.random.default_rng(8)
+    pts = np.column_stack(
+        [gen.uniform(-1.9, 1.9, 500), gen.uniform(-1.9, 1.9, 500), gen.uniform(0.4, 0.8, 500)]
+    )
+    d_true = pts[:, 2] - RES
+    d_grid = grid.distance(pts)
+    assert np.all(d_grid <= d_true + FLOAT_TOL)
+    assert np.all(d_grid >= np.sqrt(d_true**2 - RES**2 / 2.0) - FLOAT_TOL)
+    assert np.all(d_grid >= d_true - 0.009)
+    np.testing.assert_allclose(grid.distance(pts, exact_below=1.0), d_true, atol=FLOAT_TOL)
+
+
+def test_distance_threshold_is_validated() -> None:
+    grid = GridWorld.from_boxes(SCENE, LO, HI, RES)
+    with pytest.raises(ValueError):
+        grid.distance(np.zeros((1, 3)), exact_below=-0.1)
+    with pytest.raises(ValueError):
+        GridWorld.from_boxes(SCENE, LO, HI, RES).__class__(grid.occupied, LO, RES, exact_below_m=float("nan"))
 
 
 # ---------------------------------------------------------------- clearance d*

@@ -51,17 +51,26 @@ def test_occupancy_is_octomaps_occupied_voxels(loaded: tuple[GridWorld, object, 
     np.testing.assert_allclose(lattice, np.round(lattice), atol=1e-6)
 
 
-def test_distance_field_agrees_with_brute_force(loaded: tuple[GridWorld, object, str]) -> None:
+@pytest.mark.parametrize("exact_below", [None, 0.5])
+def test_distance_field_agrees_with_brute_force(
+    loaded: tuple[GridWorld, object, str], exact_below: float | None
+) -> None:
     grid, _, _ = loaded
     lo, hi = grid.bounds
-    pts = np.random.default_rng(4).uniform(lo, hi, size=(150, 3))
+    gen = np.random.default_rng(4)
+    pts = gen.uniform(lo, hi, size=(300, 3))
+    pts[:150, 2] = gen.uniform(0.3, 0.8, 150)  # drone heights above the occupied floor
     centres = grid.origin + (np.argwhere(grid.occupied) + 0.5) * grid.resolution
     half = 0.5 * grid.resolution
     brute = np.array([np.linalg.norm(np.maximum(np.abs(p - centres) - half, 0.0), axis=1).min() for p in pts])
-    got = grid.distance(pts)
-    near = brute < 0.5
+    got = grid.distance(pts, exact_below=exact_below)
+    thr = grid.exact_below if exact_below is None else exact_below
+    near = brute < thr
+    assert near.sum() > 20
     np.testing.assert_allclose(got[near], brute[near], atol=1e-9)
     assert np.all(got <= brute + 1e-9)
+    assert np.all(got[~near] >= thr - 1e-9)
+    assert np.all(got >= brute - np.sqrt(3.0) * grid.resolution)
 
 
 def _ray_box_entry_exit(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
