@@ -48,7 +48,7 @@ class PlannerParams:
     rho_init: float = 10.0
     rho_growth: float = 1.6
     rho_relax: float = 1.0  # factor applied when a group's residual is under threshold (1: keep)
-    rho_max: float = 1e5
+    rho_max: float = 1e6
     # Verification tolerances for the finished plan (absolute, in each constraint's units).
     tol_speed: float = 0.02
     tol_thrust: float = 0.05
