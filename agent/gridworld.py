@@ -99,10 +99,12 @@ def _point_to_cubes(points: Array, centres: Array, half: float) -> Array:
     return np.sqrt(np.einsum("...i,...i->...", q, q))
 
 
-def _squared_edt(free: BoolGrid) -> NDArray[np.int64]:
+def _squared_edt(free: BoolGrid) -> NDArray[np.int32]:
     """Squared Euclidean distance (voxel^2, exact integers) from every voxel centre to the nearest False."""
     edt = ndimage.distance_transform_edt(free)
-    return np.rint(edt * edt).astype(np.int64)
+    np.multiply(edt, edt, out=edt)
+    np.rint(edt, out=edt)
+    return edt.astype(np.int32)
 
 
 class _DistanceTables(NamedTuple):
@@ -362,8 +364,8 @@ class GridWorld:
         """Squared corner distances (lazy; module docstring)."""
         if self._dist_tables is None:
             nx, ny, nz = self.shape
-            big = np.int64(SQ_DIST_CAP)
-            e2 = np.full((nx + 2, ny + 2, nz + 2), big, dtype=np.int64)
+            big = np.int32(SQ_DIST_CAP)
+            e2 = np.full((nx + 2, ny + 2, nz + 2), big, dtype=np.int32)
             e2[1:-1, 1:-1, 1:-1] = np.minimum(_squared_edt(~self._occ), big)
             # Corner c touches voxels c - s, s in {0, 1}^3 (corner index c is voxel index c + 1 - s in e2).
             corner = e2[1:, 1:, 1:][: nx + 1, : ny + 1, : nz + 1].copy()
@@ -502,8 +504,13 @@ class GridWorld:
             # Squared cube-to-blocked-cube distance: 3x3x3 minimum of the squared centre EDT (per axis,
             # max(|k| - 1, 0) = min over s in {-1, 0, 1} of |k - s|). Outside the grid it only grows.
             cube_sq = ndimage.minimum_filter(_squared_edt(~blocked), size=3, mode="nearest")
-            steps = np.ceil(np.sqrt(cube_sq) * (self._res / self._step) * (1.0 - SKIP_REL_TOL)) - 1.0
-            skip = (np.clip(steps, 0.0, MAX_SKIP_STEPS) + 1.0).astype(np.uint8)
+            # 1 + J as a function of the (integer) squared distance, tabulated up to where J saturates.
+            cap = int(math.ceil((MAX_SKIP_STEPS + 2) * self._step / self._res)) ** 2
+            np.minimum(cube_sq, cap, out=cube_sq)
+            steps = np.ceil(np.sqrt(np.arange(cap + 1)) * (self._res / self._step) * (1.0 - SKIP_REL_TOL))
+            table = np.clip(steps, 1.0, MAX_SKIP_STEPS + 1).astype(np.uint8)  # 1 + max(J, 0)
+            skip = table[cube_sq]
+            del cube_sq
             skip[blocked] = 0
         else:
             skip = np.full(blocked.shape, MAX_SKIP_STEPS + 1, dtype=np.uint8)
@@ -549,7 +556,10 @@ class GridWorld:
         # Skipping needs |direction| <= 1 (then a step of h moves no farther than h); else every sample.
         unit = float(np.einsum("ij,ij->i", dirs, dirs).max()) <= 1.0 + UNIT_DIRECTION_TOL
         stride = RAY_COARSE_STRIDE if unit else 1
-        last = int(math.ceil(float(rng.max()) / h))  # index of the farthest ray's sample at max_range
+        longest = float(rng.max())
+        if unit and not per_ray and longest <= self._origin_reach(field, o_b) * h:
+            return rng  # the origin's skip alone proves every sample of every ray free
+        last = int(math.ceil(longest / h))  # index of the farthest ray's sample at max_range
         plan = self._coarse_plan(-(-last // stride) + 1, stride)
         skip = self._lookup(field, np.minimum(plan.t, rng), d[:, None, :], o_b)  # (C, n) coarse samples
         free_t = np.full(n, np.inf)  # per ray: time of the sample before the first blocked one (inf: none)
@@ -573,6 +583,15 @@ class GridWorld:
         if not skip[0].all():
             free_t[skip[0] == 0] = 0.0  # origin blocked
         return np.minimum(free_t, rng, out=free_t)  # none blocked: max_range
+
+    @staticmethod
+    def _origin_reach(field: _RayField, o_b: Array) -> int:
+        """Certified free steps J at one padded-voxel position (-1: blocked), in plain Python."""
+        flat = 0.0
+        pos, top, strides = o_b.ravel().tolist(), field.top.ravel().tolist(), field.strides.tolist()
+        for c, hi, stride in zip(pos, top, strides, strict=True):
+            flat += math.floor(min(max(c, 0.0), hi)) * stride
+        return int(field.skip[int(flat)]) - 1
 
     @staticmethod
     def _lookup(field: _RayField, t: Array, d: Array, o: Array) -> NDArray[np.uint8]:
