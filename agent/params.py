@@ -43,6 +43,9 @@ class PlannerParams:
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200
+    warm_start_duals: bool = True  # start each solve from the previous solve's penalties and multipliers
+    rho_warm_decay: float = 0.1  # factor on the previous final penalties when warm-starting
+    lambda_warm_decay: float = 0.0  # factor on the previous multipliers when warm-starting (0: penalties only)
     multipliers: str = "coefficients"  # "coefficients" (AMSwarm: lambda in coefficient space) or "rows" (ADMM)
     residual_threshold: float = 0.005
     rho_init: float = 10.0

@@ -289,9 +289,18 @@ def plan(
     nb_rows = B.free_pos[nb_k]
     grams = np.stack([B.gram_vel, B.gram_acc, B.gram_pos, nb_rows.T @ nb_rows][:n_groups]).reshape(n_groups, m * m)
     rho = np.full(n_groups, float(params.rho_init))
+    if params.warm_start_duals and previous is not None and previous.warm is not None:
+        # Warm start from the previous solve of this drone: its final penalties (relaxed by rho_warm_decay)
+        # and its coefficient-space multipliers; the problem changes little between ticks.
+        prev_rho, prev_lam = previous.warm
+        k = min(prev_rho.size, n_groups)
+        rho[:k] = np.clip(prev_rho[:k] * params.rho_warm_decay, params.rho_init, params.rho_max)
+        lam_warm: Array | None = prev_lam * params.lambda_warm_decay
+    else:
+        lam_warm = None
     rho_r = rho[group_of_row][:, None]
     u = np.zeros_like(O)  # scaled multipliers lambda / rho, one per constraint row (ADMM form)
-    lam_c = np.zeros((m, 3))  # or: multipliers in coefficient space (AMSwarm form)
+    lam_c = lam_warm.copy() if lam_warm is not None else np.zeros((m, 3))  # or: coefficient-space (AMSwarm)
     row_duals = params.multipliers == "rows"
     res = np.zeros(n_groups)
     converged = False
@@ -371,6 +380,7 @@ def plan(
         residuals=dict(residual),
         solve_time_ms=(time.perf_counter() - t_start) * 1e3,
         neighbours_used=n_nb,
+        warm=(rho.copy(), lam_c.copy()) if status in (PlanStatus.OK, PlanStatus.UNCONVERGED) else None,
         message=message,
     )
 
