@@ -22,8 +22,40 @@ whose tick-(k-1) plans the sim accepted (``ClockMsg.accepted``, scenario order).
 That makes the result independent of the order plans of different publishers arrive in.
 
 Neighbours the sim did not accept (deadline missed) or whose liveliness is gone are held in place: a
-trajectory that stays where their last known plan puts them at t_k. Each transition is announced once with an
-event ``neighbour_stale`` / ``neighbour_lost`` (and ``neighbour_back`` when fresh plans resume).
+trajectory that stays where their last known plan puts them at t_k (for a dead drone: where the sim's
+``agent_lost`` event says it stopped). Each transition is announced once with an event ``neighbour_stale`` /
+``neighbour_lost`` (and ``neighbour_back`` when fresh plans resume).
+
+Lockstep with injected faults (``--latency-ms/--jitter-ms/--loss/--duplicate/--reorder``, ``--link-fault``):
+faults live in *sim time*, so a run is still a deterministic function of (scenario, fault seed). A plan
+computed at tick j (``t0 = t_j``) is pushed into the receive-side injector at time ``t0`` and becomes
+deliverable at ``t0 + d`` (d = delay + jitter, per-link seeded draws; dropped ones never). At tick k the agent
+
+1. waits until the tick-(k-1) plan of every accepted neighbour has *physically* arrived (whatever its fate in
+   the injector: the receiver's ``on_arrival`` hook sees it before the injector; zenoh keeps per-publisher
+   order, so every earlier plan of that neighbour has arrived too) -- this makes the set of deliverable plans
+   independent of OS scheduling; the sim does not wait for anything "in flight": it only waits for answers;
+2. releases every plan due at or before t_k (``Receiver.poll(t_k)``; duplicates and reordered-older copies
+   are rejected by the sequence check and counted);
+3. uses, per neighbour, the freshest delivered plan of a tick < k, as is (a delayed plan still predicts where
+   the neighbour goes); a freshest plan older than ``stale_after_s`` (t_k - t0), or none at all after an
+   earlier one, makes the neighbour stale: held in place at where that plan puts it at t_k.
+
+Realtime (``--mode realtime``, `Agent.run_realtime`): the agent replans every ``replan_period_s`` of wall time
+with the freshest data. Planning takes time and plans travel, so a plan computed now must start where the
+drone *will be* when the sim starts flying it: the agent estimates the sim time now from its latest state
+(``t_s + wall time since it arrived``) and plans from the state predicted at ``t_apply = now + lead_s``
+(default one replan period) -- its own previous plan evaluated at t_apply when the drone tracks that plan
+(within ``track_tol_*``), else the measured state extrapolated at constant acceleration. The plan's ``t0`` is
+``t_apply`` and the sim splices plans by their t0 (`sim.process`), so the switch from the previous plan to the
+new one is continuous. Neighbours: the freshest plan each (faults in wall time: ``poll(time.monotonic())``);
+older than ``stale_after_s`` (sim time since its t0) -> held in place, with the same events. An own state
+older than ``state_stale_s`` (wall) is not planned from (``input_timeout`` event).
+
+Every receiver only accepts its legitimate senders (clock and state: the sim; goals: the coordinator or the
+sim; plans: ``--peers``, else any valid id; sim events: the sim), so forged or malformed traffic is rejected
+and counted. On the way out the agent publishes a ``stats`` event: its receive counters (rejections per
+reason, injected drops/delays/duplicates/reorders) -- the supervisor sums them into the results' ``faults``.
 
 Shutdown: SIGTERM/SIGINT, the sim's ``done`` event, or the parent process dying (Linux parent-death signal)
 end the loop; the session is closed with a watchdog so the process never hangs at exit.
@@ -53,11 +85,13 @@ import zenoh
 from agent.process_cli import (
     DEFAULT_GOAL_WAIT_S,
     DEFAULT_PLAN_WAIT_S,
+    DEFAULT_STALE_AFTER_S,
+    DEFAULT_STATE_STALE_S,
     ClockMode,
     add_agent_arguments,
 )
 from transport.config import ZenohMode, config_from_args
-from transport.faults import FaultInjector, LinkFaults
+from transport.faults import FaultInjector, LinkFaults, parse_link_spec
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, plan_key, state_key, wildcard
 from transport.rx import Received, Receiver, sim_time_of
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
@@ -74,7 +108,7 @@ from transport.session import (
 if TYPE_CHECKING:  # the planner stack (scipy) is imported only once the process is alive
     from agent.core import AgentCore
     from agent.params import PlannerParams
-    from agent.types import Neighbour, Trajectory
+    from agent.types import DroneState, Neighbour, Trajectory
     from agent.world import World
 
 log = logging.getLogger("swarmx.agent")
@@ -87,6 +121,9 @@ DEFAULT_CONNECT_RETRY_S = 10.0
 CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
 POLL_S = 0.2  # how often a blocked main loop wakes to check the stop flag
 SIM_SOURCE = "sim"
+GOAL_SENDERS = ("coordinator", "sim")  # who may publish goals (the supervisor, or a standalone sim)
+TRACK_TOL_M = 0.05  # realtime: the drone tracks its previous plan when within this of it ...
+TRACK_TOL_MPS = 0.25  # ... and this in velocity; then the next plan starts from that plan
 
 
 class EventKindAgent(StrEnum):
@@ -117,7 +154,12 @@ class AgentOptions:
     goal_wait_s: float = DEFAULT_GOAL_WAIT_S
     connect_retry_s: float = DEFAULT_CONNECT_RETRY_S
     faults: LinkFaults = field(default_factory=LinkFaults)  # receive-side faults on neighbour plans
+    link_faults: tuple[tuple[str, LinkFaults], ...] = ()  # per sender link, overriding `faults`
     fault_seed: int = 0
+    peers: tuple[str, ...] | None = None  # accepted plan senders (None: any valid id)
+    stale_after_s: float = DEFAULT_STALE_AFTER_S  # neighbour plan age (sim s since t0) beyond: stale
+    lead_s: float | None = None  # realtime: plan this far ahead (None: one replan period)
+    state_stale_s: float = DEFAULT_STATE_STALE_S  # realtime: own state age bound (wall s)
     parent_pid: int | None = None  # exit when this process goes away (the supervisor)
     nice: int = 0  # raise this process's niceness (agents below the sim and router in CPU priority)
 
@@ -200,6 +242,9 @@ class _NeighbourInfo:
     pruned: PlanMsg | None = None  # the newest plan dropped from `plans`
     lost: bool = False
     stale: bool = False
+    latest: PlanMsg | None = None  # the newest delivered plan (realtime)
+    arrived: int = -1  # the newest tick physically received (before fault injection)
+    hold_at: np.ndarray | None = None  # where the sim keeps it after its death (its agent_lost event)
 
     def before(self, k: int) -> PlanMsg | None:
         """The newest plan of a tick before ``k``."""
@@ -223,29 +268,53 @@ class Agent:
         sw = opts.swarm
         put = self.inbox.put
         self.fault_injector: FaultInjector[Received[PlanMsg]] | None = None
-        if not opts.faults.is_zero:
-            self.fault_injector = FaultInjector(opts.faults, seed=opts.fault_seed)
+        per_link = dict(opts.link_faults)
+        if not opts.faults.is_zero or any(not f.is_zero for f in per_link.values()):
+            self.fault_injector = FaultInjector(opts.faults, per_link=per_link, seed=opts.fault_seed)
         lockstep = opts.mode is ClockMode.LOCKSTEP
+        sim_only = (SIM_SOURCE,)
         self.clock_rx: Receiver[ClockMsg] = Receiver(
-            ClockMsg, swarm=sw, queue_len=0, name=f"{self.id}/clock", on_accept=lambda r: put(("clock", r))
+            ClockMsg,
+            swarm=sw,
+            allowed=sim_only,
+            queue_len=0,
+            name=f"{self.id}/clock",
+            on_accept=lambda r: put(("clock", r)),
         )
         self.state_rx: Receiver[StateMsg] = Receiver(
-            StateMsg, swarm=sw, queue_len=0, name=f"{self.id}/state", on_accept=lambda r: put(("state", r))
+            StateMsg,
+            swarm=sw,
+            allowed=sim_only,
+            queue_len=0,
+            name=f"{self.id}/state",
+            on_accept=lambda r: put(("state", r)),
         )
         self.goal_rx: Receiver[GoalMsg] = Receiver(
-            GoalMsg, swarm=sw, queue_len=0, name=f"{self.id}/goal", on_accept=lambda r: put(("goal", r))
+            GoalMsg,
+            swarm=sw,
+            allowed=GOAL_SENDERS,
+            queue_len=0,
+            name=f"{self.id}/goal",
+            on_accept=lambda r: put(("goal", r)),
         )
         self.plan_rx: Receiver[PlanMsg] = Receiver(
             PlanMsg,
             swarm=sw,
+            allowed=None if opts.peers is None else set(opts.peers) - {self.id},
             queue_len=0,
             name=f"{self.id}/plans",
             on_accept=lambda r: put(("plan", r)),
+            on_arrival=(lambda r: put(("arrived", r))) if self.fault_injector is not None else None,
             faults=self.fault_injector,
             fault_time=sim_time_of if lockstep else None,
         )
         self.event_rx: Receiver[EventMsg] = Receiver(
-            EventMsg, swarm=sw, queue_len=0, name=f"{self.id}/events", on_accept=lambda r: put(("event", r))
+            EventMsg,
+            swarm=sw,
+            allowed=sim_only,
+            queue_len=0,
+            name=f"{self.id}/events",
+            on_accept=lambda r: put(("event", r)),
         )
         self._subs = [
             subscribe(session, clock_key(sw), self.clock_rx.on_sample),
@@ -266,12 +335,18 @@ class Agent:
         self.mission_step = 0
         self.neighbours: dict[str, _NeighbourInfo] = {}
         self.state: StateMsg | None = None
+        self.state_rx_mono = 0.0  # when `state` arrived (time.monotonic())
         self.pending_clock: ClockMsg | None = None
         self.done = False
         self.ticks = 0
         self.solve_ms: list[float] = []
         self.wait_ms: list[float] = []
         self.exchange_ms: list[float] = []  # publish -> receive of neighbour plans (wall clock)
+        self.counts: dict[str, int] = {}  # stale/lost/back events, delayed plans used, realtime overruns
+        self.own_plans: list[tuple[float, Trajectory]] = []  # realtime: recent published (t0, trajectory)
+
+    def count(self, what: str, n: int = 1) -> None:
+        self.counts[what] = self.counts.get(what, 0) + n
 
     # ---------------------------------------------------------------- inbox
     def _handle(self, kind: str, item: Any) -> None:
@@ -284,10 +359,18 @@ class Agent:
             info = self.neighbours.setdefault(msg.sender, _NeighbourInfo())
             if msg.tick is not None:
                 info.plans[msg.tick] = msg
-            info.lost = False
+            info.latest = msg
+            if info.hold_at is None:
+                info.lost = False
             self.exchange_ms.append(1000.0 * (rec.rx_wall - msg.stamp))
+        elif kind == "arrived":
+            amsg: PlanMsg = item.msg
+            if amsg.sender != self.id and amsg.tick is not None:
+                info = self.neighbours.setdefault(amsg.sender, _NeighbourInfo())
+                info.arrived = max(info.arrived, amsg.tick)
         elif kind == "state":
             self.state = item.msg
+            self.state_rx_mono = item.rx_mono
         elif kind == "clock":
             clk: ClockMsg = item.msg
             if self.pending_clock is None or clk.tick > self.pending_clock.tick:
@@ -301,6 +384,13 @@ class Agent:
             ev: EventMsg = item.msg
             if ev.kind == "done":
                 self.done = True
+            elif ev.kind == "agent_lost":
+                j, pos = ev.data.get("id"), ev.data.get("position")
+                if isinstance(j, str) and j != self.id and isinstance(pos, tuple) and len(pos) == 3:
+                    p = np.array(pos, dtype=np.float64)
+                    if np.all(np.isfinite(p)):
+                        info = self.neighbours.setdefault(j, _NeighbourInfo())
+                        info.lost, info.hold_at = True, p
         elif kind == "alive":
             pe: PresenceEvent = item
             if pe.role == Role.AGENT and pe.id != self.id and not pe.alive:
@@ -389,12 +479,6 @@ class Agent:
             return self.run_realtime()
         return self.run_lockstep()
 
-    def run_realtime(self) -> int:
-        """Realtime mode (replan on a wall-clock period with the freshest data): the next issue."""
-        log.error("realtime mode is not implemented yet in the agent process")
-        self.event(EventKindAgent.FAULT, reason="realtime_not_implemented")
-        return EXIT_BAD_INPUT
-
     def run_lockstep(self) -> int:
         last_tick = -1
         while not (self.stop or self.done):
@@ -427,11 +511,16 @@ class Agent:
                 return False
             if step not in self.goals:
                 return False
-            if self.fault_injector is not None:
-                return True  # under injected faults, what was delivered by t_k is what the agent has
+            if self.fault_injector is not None:  # arrived (whatever the injector does with it), not delivered
+                return all(self.neighbours.get(j, _NeighbourInfo()).arrived >= k - 1 for j in accepted)
             return all(k - 1 in self.neighbours.get(j, _NeighbourInfo()).plans for j in accepted)
 
-        if not self._wait_until(inputs_ready, self.opts.plan_wait_s, poll_time=clk.t):
+        ok = self._wait_until(inputs_ready, self.opts.plan_wait_s, poll_time=clk.t)
+        if self.fault_injector is not None:  # release what is due at t_k, then handle it
+            self.plan_rx.poll(clk.t)
+            while self._next(0.0):
+                pass
+        if not ok:
             if self.stop or self.done or (self.pending_clock is not None and self.pending_clock.tick > k):
                 return
             missing = [j for j in accepted if k - 1 not in self.neighbours.get(j, _NeighbourInfo()).plans]
@@ -457,7 +546,10 @@ class Agent:
         st = self.state
         assert st is not None
         state = DroneState(t=st.t, p=st.p, v=st.v, a=st.a)
-        neighbours = self._neighbours(k, clk.t, accepted, Neighbour, Trajectory)
+        if self.fault_injector is None:
+            neighbours = self._neighbours(k, clk.t, accepted, Neighbour, Trajectory)
+        else:
+            neighbours = self._neighbours_faulty(k, clk.t, accepted, Neighbour, Trajectory)
         wait_ms = 1000.0 * (time.perf_counter() - w0)
         plan = self.core.step(state, neighbours)
         self.plan_pub.publish(
@@ -516,13 +608,190 @@ class Agent:
             out.append(neighbour_cls(j, held_trajectory(p, t, self.params.horizon_s, self.params.degree)))
         return out
 
+    def _hold(
+        self,
+        j: str,
+        info: _NeighbourInfo,
+        last: PlanMsg,
+        t: float,
+        t_hold: float,
+        why: str,
+        trajectory_cls: Any,
+    ) -> Trajectory:
+        """``j`` held in place (stale or lost): an event on the transition; the trajectory staying there."""
+        assert self.params is not None
+        traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
+        p = info.hold_at if info.hold_at is not None else traj.position(min(t, last.t0 + last.horizon))[0]
+        if info.lost and not info.stale:
+            info.stale = True
+            self.count("neighbour_lost")
+            log.warning("t=%.3f: neighbour %s lost; held at %s", t, j, np.round(p, 3).tolist())
+            self.event(EventKindAgent.NEIGHBOUR_LOST, t=t, id=j, position=[float(x) for x in p])
+        elif not info.lost and not info.stale:
+            info.stale = True
+            self.count("neighbour_stale")
+            log.warning("t=%.3f: neighbour %s stale (%s); held in place", t, j, why)
+            self.event(EventKindAgent.NEIGHBOUR_STALE, t=t, id=j, last_t0=last.t0, why=why)
+        return held_trajectory(p, t_hold, self.params.horizon_s, self.params.degree)
+
+    def _fresh(self, j: str, info: _NeighbourInfo, t: float) -> None:
+        if info.stale:
+            info.stale = False
+            self.count("neighbour_back")
+            self.event(EventKindAgent.NEIGHBOUR_BACK, t=t, id=j)
+
+    def _neighbours_faulty(
+        self, k: int, t: float, accepted: Sequence[str], neighbour_cls: Any, trajectory_cls: Any
+    ) -> list[Neighbour]:
+        """Lockstep under injected faults (module docstring): per neighbour the freshest plan delivered by t_k
+        (of a tick < k) as is; stale (older than ``stale_after_s``), lost or not accepted -> held in place."""
+        out = []
+        acc = set(accepted)
+        order = [*accepted, *sorted(j for j in self.neighbours if j not in acc)]
+        for j in order:
+            info = self.neighbours.get(j)
+            last = None if info is None else info.before(k)
+            if info is None or last is None:
+                continue
+            age = t - last.t0
+            if info.lost or j not in acc or age > self.opts.stale_after_s + 1e-9:
+                why = "lost" if info.lost else ("not accepted" if j not in acc else f"age {age:.3f} s")
+                traj = self._hold(j, info, last, t, t, why, trajectory_cls)
+            else:
+                self._fresh(j, info, t)
+                if last.tick != k - 1:
+                    self.count("delayed_plans_used")
+                traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
+            out.append(neighbour_cls(j, traj))
+        return out
+
+    # ---------------------------------------------------------------- realtime
+    def run_realtime(self) -> int:
+        """Replan every ``replan_period_s`` of wall time with the freshest data (module docstring)."""
+        assert self.params is not None
+        period = float(self.params.replan_period_s)
+        lead = period if self.opts.lead_s is None else float(self.opts.lead_s)
+        if not self._wait_until(lambda: self.state is not None, self.opts.goal_wait_s):
+            if not (self.stop or self.done):
+                log.error("no state received within %.0f s", self.opts.goal_wait_s)
+                self.event(EventKindAgent.FAULT, reason="no_state")
+            return EXIT_OK
+        next_wall = time.monotonic()
+        state_timed_out = False
+        while not (self.stop or self.done):
+            self._rt_wait(next_wall)
+            if self.stop or self.done:
+                break
+            now = time.monotonic()
+            behind = now - next_wall
+            if behind > period:  # planning (or the CPU) fell behind: skip the missed periods
+                skipped = int(behind // period)
+                next_wall += skipped * period
+                self.count("overruns", skipped)
+            next_wall += period
+            st = self.state
+            assert st is not None
+            if now - self.state_rx_mono > self.opts.state_stale_s:
+                if not state_timed_out:
+                    state_timed_out = True
+                    log.warning("own state is %.2f s old: not planning", now - self.state_rx_mono)
+                    self.event(EventKindAgent.INPUT_TIMEOUT, t=st.t, state_age_s=now - self.state_rx_mono)
+                self.count("state_stale_periods")
+                continue
+            state_timed_out = False
+            self.realtime_cycle(st, st.t + (now - self.state_rx_mono), lead)
+        return EXIT_OK
+
+    def _rt_wait(self, until_mono: float) -> None:
+        """Handle the inbox (and release fault-delayed plans on time) until ``until_mono``."""
+        while not (self.stop or self.done):
+            now = time.monotonic()
+            nd = None
+            if self.fault_injector is not None:
+                self.plan_rx.poll(now)
+                nd = self.fault_injector.next_due()
+            remaining = until_mono - now
+            if remaining <= 0:
+                return
+            timeout = remaining if nd is None else min(remaining, max(0.0, nd - now))
+            self._next(min(timeout, POLL_S))
+
+    def predicted_start(self, st: StateMsg, t_apply: float) -> DroneState:
+        """The state to plan from: where the drone will be at ``t_apply`` (module docstring)."""
+        from agent.types import DroneState
+
+        flying = [traj for t0, traj in self.own_plans if t0 <= st.t + 1e-9]
+        if flying and self.core is not None and self.core.previous is not None:
+            ref = flying[-1].state(st.t)  # the plan the sim is flying at t_s
+            if np.linalg.norm(ref.p - st.p) <= TRACK_TOL_M and np.linalg.norm(ref.v - st.v) <= TRACK_TOL_MPS:
+                s = self.core.previous.trajectory.state(t_apply)
+                return DroneState(t=t_apply, p=s.p, v=s.v, a=s.a)
+        tau = t_apply - st.t
+        p = st.p + st.v * tau + 0.5 * st.a * tau * tau
+        return DroneState(t=t_apply, p=p, v=st.v + st.a * tau, a=st.a)
+
+    def realtime_cycle(self, st: StateMsg, sim_now: float, lead: float) -> None:
+        """One realtime replanning: predicted start at ``sim_now + lead``, freshest neighbours, publish."""
+        from agent.errors import GuidanceError
+        from agent.types import Neighbour, Trajectory
+
+        assert self.core is not None and self.params is not None
+        w0 = time.perf_counter()
+        clk = self.pending_clock
+        step = clk.mission_step if clk is not None and clk.mission_step is not None else self.mission_step
+        if step != self.mission_step and step in self.goals:
+            try:
+                self.core.set_goal(self.goals[step])
+            except GuidanceError as exc:
+                self.event(EventKindAgent.FAULT, t=st.t, reason="cannot_fly", detail=str(exc)[:200])
+            self.mission_step = step
+        t_apply = sim_now + lead
+        start = self.predicted_start(st, t_apply)
+        neighbours = []
+        for j in sorted(self.neighbours):
+            info = self.neighbours[j]
+            last = info.latest
+            if last is None:
+                continue
+            age = sim_now - last.t0
+            if info.lost or age > self.opts.stale_after_s:
+                why = "lost" if info.lost else f"age {age:.3f} s"
+                traj = self._hold(j, info, last, sim_now, t_apply, why, Trajectory)
+            else:
+                self._fresh(j, info, sim_now)
+                traj = Trajectory(last.coeffs, last.t0, last.horizon)
+            neighbours.append(Neighbour(j, traj))
+        wait_ms = 1000.0 * (time.perf_counter() - w0)
+        plan = self.core.step(start, neighbours)
+        self._publish_plan(plan, self.ticks)
+        self.own_plans.append((plan.t0, plan.trajectory))
+        del self.own_plans[:-8]
+        self.ticks += 1
+        self.solve_ms.append(float(plan.solve_time_ms))
+        self.wait_ms.append(wait_ms)
+
+    def _publish_plan(self, plan: Any, tick: int) -> None:
+        self.plan_pub.publish(
+            PlanMsg,
+            coeffs=plan.coeffs,
+            t0=plan.t0,
+            horizon=plan.horizon,
+            status=plan.status.value,
+            iterations=int(plan.iterations),
+            solve_ms=float(plan.solve_time_ms),
+            residuals={str(n)[:32]: float(v) for n, v in plan.residuals.items() if np.isfinite(v)},
+            neighbours_used=int(plan.neighbours_used),
+            message=plan.message[:256],
+            tick=tick,
+        )
+
     # ---------------------------------------------------------------- shutdown
     def stats(self) -> dict[str, Any]:
         def pct(x: list[float], q: float) -> float | None:
             return float(np.percentile(x, q)) if x else None
 
         rx = self.plan_rx.stats()
-        return {
+        out: dict[str, Any] = {
             "ticks": self.ticks,
             "solve_ms_p50": pct(self.solve_ms, 50),
             "wait_ms_p50": pct(self.wait_ms, 50),
@@ -531,6 +800,38 @@ class Agent:
             "exchange_ms_p99": pct(self.exchange_ms, 99),
             "plans_rejected": rx.rejected_total,
         }
+        out.update(self.rx_counters())
+        out.update({k: v for k, v in sorted(self.counts.items())})
+        return out
+
+    def rx_counters(self) -> dict[str, int]:
+        """Rejections over every receiver (``rejected`` and ``rej_<reason>``) and the injector's counters
+        (``dropped``, ``delayed``, ``duplicated``, ``reordered``): what the ``stats`` event carries."""
+        reasons: dict[str, int] = {}
+        for rx in (self.clock_rx, self.state_rx, self.goal_rx, self.plan_rx, self.event_rx):
+            for reason, n in rx.stats().rejected.items():
+                reasons[reason] = reasons.get(reason, 0) + n
+        out = {"rejected": sum(reasons.values())}
+        out.update({f"rej_{r}"[:32]: n for r, n in sorted(reasons.items())})
+        if self.fault_injector is not None:
+            fs = self.fault_injector.stats()
+            out.update(
+                dropped=fs.dropped,
+                delayed=fs.delayed,
+                duplicated=fs.duplicated,
+                reordered=fs.reordered,
+                delivered=fs.delivered,
+            )
+        return out
+
+    def publish_stats(self) -> None:
+        """The final ``stats`` event (numbers only; at most 64 entries)."""
+        data = {k: v for k, v in self.stats().items() if isinstance(v, int | float)}
+        self.event(
+            EventKindAgent.STATS,
+            t=self.state.t if self.state is not None else None,
+            **dict(list(data.items())[:60]),
+        )
 
     def close(self) -> None:
         for closer in (self.presence.close, self.plan_pub.close, self.event_pub.close):
@@ -574,6 +875,7 @@ def run_agent(opts: AgentOptions, config: zenoh.Config, world_source: WorldSourc
             agent.stop.reason or ("done" if agent.done else "end"),
             json.dumps(agent.stats()),
         )
+        agent.publish_stats()
     except KeyboardInterrupt:
         log.info("interrupted")
     finally:
@@ -593,13 +895,24 @@ def run_agent(opts: AgentOptions, config: zenoh.Config, world_source: WorldSourc
 
 
 def options_from_args(ns: argparse.Namespace) -> AgentOptions:
+    base = LinkFaults.from_ms(
+        ns.latency_ms, ns.jitter_ms, ns.loss, duplicate=ns.duplicate, reorder=ns.reorder
+    )
     return AgentOptions(
         drone_id=ns.drone_id,
         swarm=ns.swarm,
         mode=ClockMode(ns.mode),
         plan_wait_s=ns.plan_wait_s,
-        faults=LinkFaults.from_ms(ns.latency_ms, ns.jitter_ms, ns.loss),
+        faults=base,
+        link_faults=tuple(
+            (sender, f)
+            for receiver, sender, f in (parse_link_spec(x, base) for x in ns.link_fault)
+            if receiver in ("", ns.drone_id)
+        ),
         fault_seed=ns.fault_seed,
+        peers=tuple(p for p in ns.peers.split(",") if p) if ns.peers else None,
+        stale_after_s=ns.stale_after_s,
+        lead_s=ns.lead_s,
         parent_pid=ns.parent_pid,
         nice=ns.nice,
     )

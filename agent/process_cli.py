@@ -13,6 +13,8 @@ from transport.keys import DEFAULT_SWARM
 
 DEFAULT_PLAN_WAIT_S = 5.0  # wall-clock bound on waiting for a tick's inputs
 DEFAULT_GOAL_WAIT_S = 120.0  # wall-clock bound on waiting for the first goal
+DEFAULT_STALE_AFTER_S = 0.5  # a neighbour plan older than this (sim s since its t0) is stale: held in place
+DEFAULT_STATE_STALE_S = 0.5  # realtime: an own state older than this (wall s) is not planned from
 
 
 class ClockMode(StrEnum):
@@ -41,10 +43,34 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     )
     parser.add_argument("--parent-pid", type=int, default=None, help="exit when this process dies")
     parser.add_argument("--nice", type=int, default=0, help="niceness increment for this process")
+    parser.add_argument(
+        "--peers", default=None, help="comma-separated drone ids whose plans are accepted (default: any id)"
+    )
+    parser.add_argument(
+        "--stale-after-s",
+        type=float,
+        default=DEFAULT_STALE_AFTER_S,
+        help="a neighbour plan older than this (s since its t0) is held in place (default %(default)s)",
+    )
+    parser.add_argument(
+        "--lead-s",
+        type=float,
+        default=None,
+        help="realtime: plan from the state predicted this far ahead (default: one replan period)",
+    )
     faults = parser.add_argument_group("fault injection on received plans")
     faults.add_argument("--latency-ms", type=float, default=0.0)
     faults.add_argument("--jitter-ms", type=float, default=0.0)
     faults.add_argument("--loss", type=float, default=0.0)
+    faults.add_argument("--duplicate", type=float, default=0.0, help="probability a plan is delivered twice")
+    faults.add_argument("--reorder", type=float, default=0.0, help="probability a plan is held back 100 ms")
+    faults.add_argument(
+        "--link-fault",
+        action="append",
+        default=[],
+        metavar="SENDER:k=v,...",
+        help="faults on plans from one sender (latency_ms, jitter_ms, loss, duplicate, reorder, reorder_ms)",
+    )
     faults.add_argument("--fault-seed", type=int, default=0)
     parser.add_argument("--log-level", default="INFO")
     add_zenoh_args(parser)

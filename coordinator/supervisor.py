@@ -21,9 +21,16 @@ A child that dies is reported with its exit code and the last lines of its log -
 agent is removed from the simulation by the sim (its drone stays where it is, as an obstacle); a dead sim
 ends the run (exit status 1, one line saying so).
 
-Extension points for next issues: ``RunOptions.mode`` (``realtime``), ``RunOptions.faults`` (passed to every
-agent as ``--latency-ms/--jitter-ms/--loss``) and ``RunOptions.kills`` (``--kill ID@SECONDS``: SIGKILL that
-agent's process group when the sim clock passes SECONDS; see ``Supervisor._apply_kills``).
+Options on top: ``--mode realtime`` (sim and agents on wall time, see `sim.process` / `agent.process`);
+fault injection (``--latency-ms/--jitter-ms/--loss/--duplicate/--reorder``, ``--link-fault``: passed to every
+agent, applied on its receive side); ``--kill ID@SECONDS`` (SIGKILL that agent's process group when the sim
+clock passes SECONDS; the results' ``kills`` say when it died and how fast the sim and the other agents
+noticed); ``--fuzz N`` (a `coordinator.fuzz` child publishing N malformed or forged messages during the run);
+``--rrd FILE`` / ``--viewer`` (a `coordinator.recorder` child recording the run for rerun).
+
+At the end the supervisor folds into the results what only it sees: the agents' ``stats`` events (receive
+rejections per reason, injected drops/delays/duplicates/reorders) and its own receivers' rejections go into
+``faults`` (``faults_detail`` has the breakdown), plus ``kills``, ``fuzz`` and ``rrd``.
 """
 
 from __future__ import annotations
@@ -64,7 +71,7 @@ from sim.process import SIM_ID, goal_messages
 from sim.results import write_results
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from transport.config import free_tcp_port, make_config, router_endpoint
-from transport.faults import LinkFaults
+from transport.faults import LinkFaults, parse_link_spec
 from transport.keys import DEFAULT_SWARM, Role, clock_key, goal_key, wildcard
 from transport.rx import Receiver
 from transport.schema import ClockMsg, EventMsg, GoalMsg
@@ -92,6 +99,8 @@ CHILD_ENV = {
     # buffers (guidance graph) resident: ~13 MB RSS per agent in the bookstore.
     "MALLOC_MMAP_THRESHOLD_": "65536",
 }
+RECORDER_ID, RECORDER_ROLE = "recorder", "recorder"
+FUZZ_ID, FUZZ_ROLE = "fuzz", "fuzz"
 AGENT_EXIT_GRACE_S = 3.0  # after the sim's `done`, before SIGTERM
 AGENT_NICE = 5  # agents yield the CPU to the sim and the router: the lockstep critical path
 _KILL_RE = re.compile(r"^([A-Za-z0-9_-]+)@([0-9]*\.?[0-9]+)$")
@@ -136,6 +145,13 @@ class RunOptions:
     faults: LinkFaults = field(default_factory=LinkFaults)
     fault_seed: int = 0
     kills: tuple[KillSpec, ...] = ()
+    link_faults: tuple[str, ...] = ()  # --link-fault specs, passed to the agents as given
+    stale_after_s: float | None = None
+    lead_s: float | None = None
+    fuzz: int = 0  # messages the fuzzer publishes (0: no fuzzer)
+    fuzz_rate: float = 1000.0
+    rrd: str | None = None
+    viewer: bool = False
     quiet: bool = False
     log_level: str = "INFO"
     time_limit_s: float | None = None  # override of the scenario's time limit
@@ -224,6 +240,11 @@ class Supervisor:
         self.timeline: dict[str, float] = {}
         self._kills_pending = list(opts.kills)
         self._cleanup_registered = False
+        self.kills_done: list[dict[str, Any]] = []
+        self.agent_stats: dict[str, dict[str, Any]] = {}
+        self.neighbour_lost: dict[str, list[tuple[str, float]]] = {}  # dead id -> [(reporter, wall stamp)]
+        self.sim_lost: dict[str, dict[str, Any]] = {}
+        self._rx: list[Receiver[Any]] = []
 
     # ---------------------------------------------------------------- process management
     def _spawn(self, name: str, role: str, args: list[str]) -> Child:
@@ -304,7 +325,9 @@ class Supervisor:
             c.exit_code = rc
             if not c.reported:
                 c.reported = True
-                clean = rc == 0 and (c.expected_exit or self.done_event is not None or c.role == Role.SIM)
+                clean = rc == 0 and (
+                    c.expected_exit or self.done_event is not None or c.role in (Role.SIM, FUZZ_ROLE)
+                )
                 if not clean:
                     self._report_death(c)
             if c.role == Role.SIM:
@@ -330,7 +353,17 @@ class Supervisor:
                             "t=%.3f killing agent %s (pid %d) as asked (--kill)", self.sim_t, c.name, c.pid
                         )
                         c.expected_exit = True
+                        wall = time.time()
                         self._signal_group(c, signal.SIGKILL)
+                        self.kills_done.append(
+                            {
+                                "id": spec.id,
+                                "at_s": spec.t,
+                                "killed_sim_t": self.sim_t,
+                                "killed_wall": wall,
+                                "pid": c.pid,
+                            }
+                        )
 
     # ---------------------------------------------------------------- the run
     def _prepare_run_dir(self) -> tuple[Path, Path]:
@@ -381,8 +414,16 @@ class Supervisor:
             self.opts.log_level,
             "--nice",
             str(AGENT_NICE),
+            "--peers",
+            ",".join(self.scenario.ids),
         ]
-        if not f.is_zero:
+        if self.opts.stale_after_s is not None:
+            args += ["--stale-after-s", str(self.opts.stale_after_s)]
+        if self.opts.lead_s is not None:
+            args += ["--lead-s", str(self.opts.lead_s)]
+        for spec in self.opts.link_faults:
+            args += ["--link-fault", spec]
+        if not f.is_zero or self.opts.link_faults:
             args += [
                 "--latency-ms",
                 str(1000 * f.delay),
@@ -390,6 +431,10 @@ class Supervisor:
                 str(1000 * f.jitter),
                 "--loss",
                 str(f.drop),
+                "--duplicate",
+                str(f.duplicate),
+                "--reorder",
+                str(f.reorder),
                 "--fault-seed",
                 str(self.opts.fault_seed),
             ]
@@ -428,8 +473,6 @@ class Supervisor:
 
     def run(self) -> dict[str, Any]:
         """Run the swarm; returns the results dict (with a ``supervisor`` section). Raises RunError."""
-        if self.opts.mode is not ClockMode.LOCKSTEP:
-            raise RunError(f"--mode {self.opts.mode} is not implemented yet in the multi-process runtime")
         if not self._cleanup_registered:
             atexit.register(self._atexit_cleanup)
             self._cleanup_registered = True
@@ -463,6 +506,7 @@ class Supervisor:
         event_rx: Receiver[EventMsg] = Receiver(
             EventMsg,
             swarm=sw,
+            allowed={*ids, SIM_ID},
             queue_len=0,
             name="supervisor/events",
             on_accept=lambda r: put(("event", r.msg)),
@@ -470,6 +514,7 @@ class Supervisor:
         clock_rx: Receiver[ClockMsg] = Receiver(
             ClockMsg,
             swarm=sw,
+            allowed={SIM_ID},
             queue_len=0,
             name="supervisor/clock",
             on_accept=lambda r: put(("clock", r.msg)),
@@ -478,10 +523,15 @@ class Supervisor:
             subscribe(session, wildcard("event", sw), event_rx.on_sample),
             subscribe(session, clock_key(sw), clock_rx.on_sample),
         ]
+        self._rx = [event_rx, clock_rx]
         try:
             self._spawn(SIM_ID, Role.SIM, self._sim_args(endpoint))
             for d in ids:
                 self._spawn(d, Role.AGENT, self._agent_args(d, endpoint, world_file, planner_file))
+            if self.opts.rrd or self.opts.viewer:
+                self._spawn(RECORDER_ID, RECORDER_ROLE, self._recorder_args(endpoint, world_file))
+            if self.opts.fuzz > 0:
+                self._spawn(FUZZ_ID, FUZZ_ROLE, self._fuzz_args(endpoint))
             self.timeline["spawned_s"] = time.monotonic() - t0
             self._write_pids()
             log.info(
@@ -505,8 +555,57 @@ class Supervisor:
         pids = {"supervisor": os.getpid(), "children": {c.name: c.pid for c in self.children}}
         (self.run_dir / "pids.json").write_text(json.dumps(pids, indent=2), encoding="utf-8")
 
+    def _recorder_args(self, endpoint: str, world_file: Path) -> list[str]:
+        args = [
+            "coordinator.recorder",
+            "--world-file",
+            str(world_file),
+            "--swarm",
+            self.opts.swarm,
+            "--ids",
+            ",".join(self.scenario.ids),
+            "--zenoh-mode",
+            "client",
+            "--connect",
+            endpoint,
+            "--parent-pid",
+            str(os.getpid()),
+            "--log-level",
+            self.opts.log_level,
+        ]
+        if self.opts.rrd:
+            args += ["--rrd", str(Path(self.opts.rrd).resolve())]
+        if self.opts.viewer:
+            args += ["--viewer"]
+        return args
+
+    def _fuzz_args(self, endpoint: str) -> list[str]:
+        return [
+            "coordinator.fuzz",
+            "--swarm",
+            self.opts.swarm,
+            "--ids",
+            ",".join(self.scenario.ids),
+            "--count",
+            str(self.opts.fuzz),
+            "--rate",
+            str(self.opts.fuzz_rate),
+            "--out",
+            str(self.run_dir / "fuzz.json"),
+            "--seed",
+            str(self.opts.fault_seed),
+            "--zenoh-mode",
+            "client",
+            "--connect",
+            endpoint,
+            "--parent-pid",
+            str(os.getpid()),
+        ]
+
     def _wait_alive(self, presence: LivelinessWatcher, ids: Sequence[str], t0: float) -> None:
         want = {(Role.AGENT.value, d) for d in ids} | {(Role.SIM.value, SIM_ID)}
+        if self.opts.rrd or self.opts.viewer:
+            want.add((RECORDER_ROLE, RECORDER_ID))
         deadline = t0 + self.opts.alive_timeout_s
         while not want <= presence.members():
             sim = self._check_children()
@@ -575,6 +674,7 @@ class Supervisor:
                     self._apply_kills()
                 elif kind == "event":
                     ev: EventMsg = item
+                    self._note_event(ev)
                     if ev.sender == SIM_ID and ev.kind == "done":
                         self.done_event = ev
                         self.timeline["done_s"] = time.monotonic() - t0
@@ -589,6 +689,96 @@ class Supervisor:
             progress.close()
         return self._finish()
 
+    def _note_event(self, ev: EventMsg) -> None:
+        """Keep what the results need from events: agents' stats, deaths as the sim and agents saw them."""
+        if ev.kind == "stats" and ev.sender != SIM_ID:
+            self.agent_stats[ev.sender] = dict(ev.data)
+        elif ev.kind == "neighbour_lost":
+            self.neighbour_lost.setdefault(str(ev.data.get("id")), []).append((ev.sender, ev.stamp))
+        elif ev.kind == "agent_lost" and ev.sender == SIM_ID:
+            self.sim_lost[str(ev.data.get("id"))] = dict(ev.data, t=ev.t)
+
+    def _drain_events(self) -> None:
+        while True:
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if kind == "event":
+                self._note_event(item)
+
+    def _fold_in(self, results: dict[str, Any]) -> None:
+        """Agents' receive counters, the supervisor's own rejections, kills and the fuzzer -> results."""
+        faults = results.setdefault("faults", {})
+        by_reason: dict[str, int] = dict(results.get("rejected_by_reason") or {})
+        by_process: dict[str, Any] = {SIM_ID: {"rejected": int(faults.get("rejected_messages", 0))}}
+        own = 0
+        for rx in self._rx:
+            for reason, n in rx.stats().rejected.items():
+                by_reason[reason] = by_reason.get(reason, 0) + n
+                own += n
+        by_process["supervisor"] = {"rejected": own}
+        totals = dict.fromkeys(("rejected", "dropped", "delayed", "duplicated", "reordered"), 0)
+        for d, st in sorted(self.agent_stats.items()):
+            for key in totals:
+                totals[key] += int(st.get(key, 0) or 0)
+            for key, n in st.items():
+                if key.startswith("rej_"):
+                    by_reason[key[4:]] = by_reason.get(key[4:], 0) + int(n)
+            by_process[d] = {
+                k: st[k]
+                for k in (*totals, "neighbour_stale", "neighbour_lost", "delayed_plans_used", "overruns")
+                if k in st
+            }
+        faults["rejected_messages"] = int(faults.get("rejected_messages", 0)) + totals["rejected"] + own
+        faults["dropped"] = int(faults.get("dropped", 0)) + totals["dropped"]
+        faults["delayed"] = int(faults.get("delayed", 0)) + totals["delayed"]
+        faults["duplicated"] = totals["duplicated"]
+        faults["reordered"] = totals["reordered"]
+        results["faults_detail"] = {
+            "rejected_by_reason": dict(sorted(by_reason.items())),
+            "agents_reporting": sorted(self.agent_stats),
+            "by_process": by_process,
+            "injected": {
+                "latency_ms": 1000 * self.opts.faults.delay,
+                "jitter_ms": 1000 * self.opts.faults.jitter,
+                "loss": self.opts.faults.drop,
+                "duplicate": self.opts.faults.duplicate,
+                "reorder": self.opts.faults.reorder,
+                "link_faults": list(self.opts.link_faults),
+                "seed": self.opts.fault_seed,
+            },
+        }
+        kills = []
+        detail = results.get("agents_lost_detail") or {}
+        for k in self.kills_done:
+            lost = detail.get(k["id"]) or self.sim_lost.get(k["id"]) or {}
+            det = lost.get("detected_wall")
+            reporters = {who: stamp for who, stamp in self.neighbour_lost.get(k["id"], [])}
+            kills.append(
+                {
+                    **k,
+                    "sim_detected": bool(lost),
+                    "sim_removed_at_s": lost.get("t"),
+                    "sim_detection_latency_s": (det - k["killed_wall"]) if det is not None else None,
+                    "held_at": lost.get("position"),
+                    "agents_noticed": len(reporters),
+                    "agent_notice_latency_max_s": (max(reporters.values()) - k["killed_wall"])
+                    if reporters
+                    else None,
+                }
+            )
+        results["kills"] = kills
+        fuzz_file = self.run_dir / "fuzz.json"
+        if self.opts.fuzz > 0:
+            try:
+                results["fuzz"] = json.loads(fuzz_file.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                results["fuzz"] = {"error": "the fuzzer wrote no summary"}
+        if self.opts.rrd:
+            rrd = Path(self.opts.rrd)
+            results["rrd"] = {"path": str(rrd), "bytes": rrd.stat().st_size if rrd.is_file() else 0}
+
     def _finish(self) -> dict[str, Any]:
         for c in self.children:  # last RSS sample of the agents before they are stopped
             st = proc_status(c.pid)
@@ -598,10 +788,12 @@ class Supervisor:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 c.popen.wait(max(0.0, grace - time.monotonic()))
         self.stop_all()
+        self._drain_events()
         try:
             results: dict[str, Any] = json.loads(self.results_path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise RunError(f"the sim finished but its results file is unreadable: {exc}") from None
+        self._fold_in(results)
         agents = [c for c in self.children if c.role == Role.AGENT]
         rss = sorted(c.rss_kb_max for c in agents if c.rss_kb_max)
         results["supervisor"] = {
@@ -689,13 +881,38 @@ def options_from_args(ns: argparse.Namespace) -> RunOptions:
         stop_timeout_s=get("stop_timeout_s") or DEFAULT_STOP_TIMEOUT_S,
         deadline_s=get("deadline_s") or DEFAULT_DEADLINE_S,
         plan_log=bool(get("plan_log", False)),
-        faults=LinkFaults.from_ms(get("latency_ms") or 0.0, get("jitter_ms") or 0.0, get("loss") or 0.0),
+        faults=LinkFaults.from_ms(
+            get("latency_ms") or 0.0,
+            get("jitter_ms") or 0.0,
+            get("loss") or 0.0,
+            duplicate=get("duplicate") or 0.0,
+            reorder=get("reorder") or 0.0,
+        ),
         fault_seed=get("fault_seed") or 0,
         kills=tuple(KillSpec.parse(k) for k in (get("kill") or [])),
+        link_faults=tuple(spec for spec in (get("link_fault") or []) if parse_link_spec(spec)),
+        stale_after_s=get("stale_after_s"),
+        lead_s=get("lead_s"),
+        fuzz=int(get("fuzz") or 0),
+        fuzz_rate=float(get("fuzz_rate") or 1000.0),
+        rrd=_check_rrd(get("rrd"), bool(get("viewer", False))),
+        viewer=bool(get("viewer", False)),
         quiet=bool(get("quiet", False)),
         log_level=get("log_level") or "INFO",
         time_limit_s=get("time_limit"),
     )
+
+
+def _check_rrd(rrd: str | None, viewer: bool) -> str | None:
+    """``--rrd`` / ``--viewer`` need the optional rerun-sdk: one clear line (ValueError) without it."""
+    if rrd is None and not viewer:
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("rerun") is None:
+        flag = "--rrd" if rrd is not None else "--viewer"
+        raise ValueError(f"{flag} needs the optional rerun-sdk: pip install 'swarmx[viz]' (or rerun-sdk)")
+    return rrd
 
 
 def summary_line(results: dict[str, Any]) -> str:

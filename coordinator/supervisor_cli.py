@@ -49,10 +49,37 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
         help="SIGKILL agent ID at sim time SECONDS (repeatable)",
     )
     g.add_argument("--log-level", default="INFO", help="children's log level (default %(default)s)")
-    f = parser.add_argument_group("fault injection on trajectory exchange")
+    g.add_argument(
+        "--fuzz",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run a fuzzer publishing N malformed/forged messages on every swarmx key (robustness test)",
+    )
+    g.add_argument("--fuzz-rate", type=float, default=1000.0, help="fuzz messages per second")
+    g.add_argument(
+        "--stale-after-s",
+        type=float,
+        default=None,
+        help="a neighbour plan older than this (sim s) is held in place (default 0.5)",
+    )
+    g.add_argument("--lead-s", type=float, default=None, help="realtime: planning lead (default 1 period)")
+    v = parser.add_argument_group("visualisation (optional extra: pip install 'swarmx[viz]')")
+    v.add_argument("--rrd", default=None, metavar="FILE", help="record the run for rerun into FILE (.rrd)")
+    v.add_argument("--viewer", action="store_true", help="show the run live in the rerun viewer")
+    f = parser.add_argument_group("fault injection on trajectory exchange (receive side)")
     f.add_argument("--latency-ms", type=float, default=0.0)
     f.add_argument("--jitter-ms", type=float, default=0.0)
     f.add_argument("--loss", type=float, default=0.0)
+    f.add_argument("--duplicate", type=float, default=0.0, help="probability a plan is delivered twice")
+    f.add_argument("--reorder", type=float, default=0.0, help="probability a plan is held back 100 ms")
+    f.add_argument(
+        "--link-fault",
+        action="append",
+        default=[],
+        metavar="[RECEIVER>]SENDER:k=v,...",
+        help="per-link faults (latency_ms, jitter_ms, loss, duplicate, reorder, reorder_ms); repeatable",
+    )
     f.add_argument("--fault-seed", type=int, default=0)
     return parser
 
@@ -67,5 +94,3 @@ def add_run_common_arguments(parser: argparse.ArgumentParser) -> argparse.Argume
     parser.add_argument("--out", default=None, help="results JSON file (also written to the run folder)")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     return parser
-
-

@@ -15,7 +15,19 @@ Lockstep tick k, as the sim sees it (the agent's side: `agent.process`):
    collision and arrival events; stop at ``sim.done``.
 
 An agent whose liveliness disappears is removed from the simulation (`Simulator.remove`: it stays where it is,
-at rest, an obstacle) and no longer waited for. Before tick 0 the sim waits until every agent is ready
+at rest, an obstacle the others are still checked against) and no longer waited for; the ``agent_lost`` event
+carries where it stopped (agents hold it exactly there) and when the loss was seen (``detected_wall``).
+
+Realtime (``--mode realtime``): the sim runs on wall time, sim time = wall seconds since the start. It
+integrates at its integration rate (``replan_period_s / substeps``; one `Simulator` step per integration step,
+with the same strict checks), publishes every live drone's state after every step and the clock once per
+replan period (for the supervisor, the recorder, mission steps). Plans are *spliced by their t0*: a received
+plan waits until the step in which its t0 falls and then replaces the drone's plan; a plan arriving after its
+t0 (late: planning + transport took longer than the agent's lead) is applied at once and counted
+(``realtime.late_plans``; the sim then flies it from the current time, evaluated at absolute time, so the jump
+is only the difference between the old and the new plan at that time). A drone whose flown plan is older than
+``stale_after_s`` is a deadline miss (one per episode). Steps the sim could not run on time are caught up at
+once and counted (``realtime.overruns``). Before tick 0 the sim waits until every agent is ready
 (``start_timeout_s``); agents that never get ready are removed, with a ``fault`` event.
 
 The sim is the one place that sees every plan, so it also measures the trajectory exchange: publish ->
@@ -49,8 +61,9 @@ from agent.process import (
     reliable_publisher,
     set_parent_death_signal,
 )
+from agent.process_cli import DEFAULT_STALE_AFTER_S
 from agent.types import Trajectory
-from sim.core import FaultKind, Simulator
+from sim.core import DEFAULT_SUBSTEPS, FaultKind, Simulator
 from sim.lockstep import PlanLog, PlannerTally, plan_digest_update
 from sim.process_cli import DEFAULT_DEADLINE_S, DEFAULT_START_TIMEOUT_S, add_sim_arguments
 from sim.results import build_results, write_results
@@ -131,7 +144,11 @@ class SimProcess:
         self.opts = opts
         self.session = session
         self.ids = scenario.ids
-        self.sim: Simulator = scenario.make_simulator()
+        self.period = float(scenario.planner.replan_period_s)
+        if opts.mode is ClockMode.REALTIME:  # one Simulator step per integration step (plans spliced by t0)
+            self.sim: Simulator = scenario.make_simulator(dt=self.period / DEFAULT_SUBSTEPS, substeps=1)
+        else:
+            self.sim = scenario.make_simulator()
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.stop = StopFlag(self.inbox)
         sw = opts.swarm
@@ -176,6 +193,15 @@ class SimProcess:
         self.tally = PlannerTally.for_ids(self.ids)
         self.digest = hashlib.sha256()
         self.plan_log = PlanLog(self.ids) if opts.plan_log else None
+        self.lost_info: dict[str, dict[str, Any]] = {}
+        # realtime book-keeping
+        self.rt_start = 0.0
+        self.pending: dict[str, list[PlanMsg]] = {d: [] for d in self.ids}
+        self.flown_t0: dict[str, float | None] = dict.fromkeys(self.ids)
+        self.plan_stale: set[str] = set()
+        self.lead_margin_ms: list[float] = []  # t0 - sim time on arrival (> 0: the plan came in time)
+        self.late_plans = 0
+        self.overruns = 0
 
     # ---------------------------------------------------------------- inbox
     def _handle(self, kind: str, item: Any) -> None:
@@ -183,7 +209,13 @@ class SimProcess:
             rec: Received[PlanMsg] = item
             msg = rec.msg
             self.exchange_ms.append(1000.0 * (rec.rx_wall - msg.stamp))
-            if msg.tick == self.k_waiting and msg.sender not in self.lost:
+            if self.opts.mode is ClockMode.REALTIME:
+                if msg.sender not in self.lost:
+                    self.pending[msg.sender].append(msg)
+                    self.lead_margin_ms.append(1000.0 * (msg.t0 - (rec.rx_mono - self.rt_start)))
+                    self.sim.record_plan_stats(msg.sender, msg.solve_ms, msg.status)
+                    self.tally.add(msg.sender, msg.iterations, msg.status)
+            elif msg.tick == self.k_waiting and msg.sender not in self.lost:
                 self.answers[msg.sender] = msg
             else:
                 self.late += 1
@@ -199,16 +231,24 @@ class SimProcess:
                 self.alive.add(pe.id)
             elif pe.id in self.alive:
                 self.alive.discard(pe.id)
-                self._lose(pe.id, "liveliness lost")
+                self._lose(pe.id, "liveliness lost", detected_wall=time.time() - (time.monotonic() - pe.t))
 
-    def _lose(self, drone_id: str, why: str) -> None:
+    def _lose(self, drone_id: str, why: str, detected_wall: float | None = None) -> None:
         if drone_id in self.lost or drone_id not in self.sim.ids:
             return
         self.lost.add(drone_id)
         self.answers.pop(drone_id, None)
         self.sim.remove(drone_id)
-        log.warning("t=%.3f agent %s removed: %s", self.sim.t, drone_id, why)
-        self.event("agent_lost", t=self.sim.t, id=drone_id, reason=why)
+        position = [float(x) for x in self.sim.state(drone_id).p]
+        wall = time.time() if detected_wall is None else detected_wall
+        self.lost_info[drone_id] = {
+            "t": self.sim.t,
+            "reason": why,
+            "position": position,
+            "detected_wall": wall,
+        }
+        log.warning("t=%.3f agent %s removed: %s; stays at %s", self.sim.t, drone_id, why, position)
+        self.event("agent_lost", t=self.sim.t, id=drone_id, reason=why, position=position, detected_wall=wall)
 
     def _pump(self, until: Callable[[], bool], deadline: float) -> bool:
         """Handle inbox items until ``until()`` or the monotonic ``deadline`` (or stop)."""
@@ -266,8 +306,7 @@ class SimProcess:
 
     def run(self) -> int:
         if self.opts.mode is ClockMode.REALTIME:
-            log.error("realtime mode is not implemented yet in the sim process")
-            return EXIT_BAD_INPUT
+            return self.run_realtime()
         wall0 = time.perf_counter()
         self.event("started", t=0.0, drones=len(self.ids))
         if not self.wait_for_agents():
@@ -332,6 +371,80 @@ class SimProcess:
         self.finish(start_wall, run_wall, time.perf_counter() - wall0)
         return EXIT_OK
 
+    # ---------------------------------------------------------------- realtime
+    def run_realtime(self) -> int:
+        """Wall-clock integration with plans spliced by their t0 (module docstring)."""
+        wall0 = time.perf_counter()
+        self.event("started", t=0.0, drones=len(self.ids))
+        if not self.wait_for_agents():
+            return EXIT_INTERRUPTED
+        start_wall = time.perf_counter() - wall0
+        sim = self.sim
+        h = sim.dt
+        per_period = max(1, round(self.period / h))
+        self.rt_start = time.monotonic()
+        run0 = time.perf_counter()
+        self._publish_realtime(per_period)
+        while not sim.done:
+            due = self.rt_start + (sim.k + 1) * h
+            self._pump(lambda: False, due)
+            if self.stop:
+                self.finish(
+                    start_wall, time.perf_counter() - run0, time.perf_counter() - wall0, interrupted=True
+                )
+                return EXIT_INTERRUPTED
+            w0 = time.perf_counter()
+            if time.monotonic() - due > h:
+                self.overruns += 1  # we are behind: no waiting until caught up
+            self._splice(h)
+            report = sim.step()
+            self._report(report)
+            self._publish_realtime(per_period)
+            self.tick_wall_ms.append(1000.0 * (time.perf_counter() - w0))
+        self.finish(start_wall, time.perf_counter() - run0, time.perf_counter() - wall0)
+        return EXIT_OK
+
+    def _splice(self, h: float) -> None:
+        """Apply, per drone, the newest received plan whose t0 falls before the end of this step."""
+        sim = self.sim
+        horizon_end = sim.t + h + 1e-9
+        for d in self.live_agents():
+            queue_d = self.pending[d]
+            if queue_d:
+                due = [m for m in queue_d if m.t0 <= horizon_end]
+                if due:
+                    msg = due[-1]
+                    if msg.t0 < sim.t - 1e-9:
+                        self.late_plans += 1
+                    sim.set_plan(d, Trajectory(msg.coeffs, msg.t0, msg.horizon))
+                    self.flown_t0[d] = msg.t0
+                    self.pending[d] = [m for m in queue_d if m.t0 > horizon_end]
+            t0 = self.flown_t0[d]
+            age = sim.t - (0.0 if t0 is None else t0)
+            if age > DEFAULT_STALE_AFTER_S and d not in self.plan_stale:
+                self.plan_stale.add(d)
+                sim.record_fault(FaultKind.DEADLINE_MISS)
+                log.warning("t=%.3f %s: flown plan is %.2f s old", sim.t, d, age)
+                self.event("deadline_miss", t=sim.t, id=d, plan_age_s=age)
+            elif age <= DEFAULT_STALE_AFTER_S:
+                self.plan_stale.discard(d)
+
+    def _publish_realtime(self, per_period: int) -> None:
+        sim = self.sim
+        for d in self.live_agents():
+            s = sim.state(d)
+            self.state_pubs[d].publish(StateMsg, t=s.t, p=s.p, v=s.v, a=s.a, source=SIM_ID, tick=sim.k)
+        if sim.k % per_period == 0:
+            self.clock_pub.publish(ClockMsg, tick=sim.k, t=sim.t, dt=sim.dt, mission_step=sim.mission_step)
+
+    def _report(self, report: Any) -> None:
+        for ev in report.collisions:
+            log.warning("t=%.3f collision: %s", report.t, ev)
+            self.event("collision", t=ev.t, kind_of=str(ev.kind), ids=list(ev.ids), value=ev.value)
+        for arr in report.arrivals:
+            log.info("t=%.3f %s reached goal of mission step %d", arr.t, arr.id, arr.mission_step)
+            self.event("arrival", t=arr.t, id=arr.id, mission_step=arr.mission_step)
+
     def finish(
         self, start_wall: float, run_wall: float, wall: float, interrupted: bool = False
     ) -> dict[str, Any]:
@@ -355,8 +468,20 @@ class SimProcess:
             "tick_wall_ms": _stats_ms(self.tick_wall_ms),
             "late_plans": self.late,
             "agents_lost": sorted(self.lost),
+            "agents_lost_detail": self.lost_info,
+            "rejected_by_reason": self._rejected_by_reason(),
             "interrupted": interrupted,
         }
+        if self.opts.mode is ClockMode.REALTIME:
+            extra["lockstep_digest"] = None
+            extra["realtime"] = {
+                "integration_dt_s": self.sim.dt,
+                "replan_period_s": self.period,
+                "overruns": self.overruns,
+                "late_plans": self.late_plans,
+                "plan_lead_margin_ms": _stats_ms(self.lead_margin_ms),
+                "min_lead_margin_ms": min(self.lead_margin_ms) if self.lead_margin_ms else None,
+            }
         extra.update(self.opts.extra)
         results = build_results(self.sim, sc.name, str(self.opts.mode), extra)
         if self.opts.out:
@@ -371,7 +496,7 @@ class SimProcess:
             wall,
             run_wall,
             extra["sim_wall_ratio"] or 0.0,
-            extra["lockstep_digest"][:12],
+            (extra["lockstep_digest"] or "-")[:12],
         )
         if interrupted:
             return results
@@ -383,6 +508,13 @@ class SimProcess:
             ticks=self.sim.k,
         )
         return results
+
+    def _rejected_by_reason(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for rx in (self.plan_rx, self.event_rx):
+            for reason, n in rx.stats().rejected.items():
+                out[reason] = out.get(reason, 0) + n
+        return out
 
     def close(self) -> None:
         for pub in [*self.state_pubs.values(), self.clock_pub, self.event_pub]:

@@ -94,6 +94,37 @@ class LinkFaults:
 
 NO_FAULTS = LinkFaults()
 
+_SPEC_FIELDS = {
+    "latency_ms": ("delay", 1e-3),
+    "jitter_ms": ("jitter", 1e-3),
+    "loss": ("drop", 1.0),
+    "duplicate": ("duplicate", 1.0),
+    "reorder": ("reorder", 1.0),
+    "reorder_ms": ("reorder_delay", 1e-3),
+}
+
+
+def parse_link_spec(text: str, base: LinkFaults = NO_FAULTS) -> tuple[str, str, LinkFaults]:
+    """``[RECEIVER>]SENDER:latency_ms=100,jitter_ms=20,loss=0.1,duplicate=0.05,reorder=0.05,reorder_ms=100``.
+
+    Returns (receiver or "" for every receiver, sender link, faults). Fields left out keep ``base``'s values
+    (the swarm-wide faults). Raises ValueError with one line on a bad spec."""
+    head, sep, body = text.strip().partition(":")
+    if not sep or not head:
+        raise ValueError(f"--link-fault expects [RECEIVER>]SENDER:key=value,... (got {text!r})")
+    receiver, _, sender = head.rpartition(">")
+    values = asdict(base)
+    for item in filter(None, (x.strip() for x in body.split(","))):
+        key, eq, raw = item.partition("=")
+        if not eq or key not in _SPEC_FIELDS:
+            raise ValueError(f"--link-fault: unknown field {key!r} (have {', '.join(_SPEC_FIELDS)})")
+        name, scale = _SPEC_FIELDS[key]
+        try:
+            values[name] = float(raw) * scale
+        except ValueError:
+            raise ValueError(f"--link-fault: {key} must be a number (got {raw!r})") from None
+    return receiver, sender, LinkFaults(**values)
+
 
 @dataclass
 class FaultStats:

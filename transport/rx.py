@@ -123,6 +123,10 @@ class Receiver(Generic[M]):
         queue_len: FIFO bound (oldest dropped and counted as overflow); 0 keeps only ``latest``.
         on_accept: optional callable run (on the delivering thread) for each accepted message; exceptions
             it raises are counted as ``handler_error``, never propagated.
+        on_arrival: optional callable run on the receive thread for each message that passed the
+            stateless checks, once it has been handed to the injector (or delivered, without one) -- so it
+            also sees messages the injector drops or delays. Lockstep uses it to know that a plan has
+            physically arrived, whatever its simulated fate.
         name: used in log records (e.g. the drone id and topic).
         log_every_s: at most one rejection log record per reason per this many seconds.
     """
@@ -140,6 +144,7 @@ class Receiver(Generic[M]):
         fault_time: Callable[[Msg], float | None] | None = None,
         queue_len: int = DEFAULT_QUEUE_LEN,
         on_accept: Callable[[Received[M]], Any] | None = None,
+        on_arrival: Callable[[Received[M]], Any] | None = None,
         name: str = "rx",
         log_every_s: float = DEFAULT_LOG_EVERY_S,
     ) -> None:
@@ -153,6 +158,7 @@ class Receiver(Generic[M]):
         self.faults = faults
         self.fault_time = fault_time
         self.on_accept = on_accept
+        self.on_arrival = on_arrival
         self.name = name
         self.log_every_s = log_every_s
 
@@ -205,11 +211,17 @@ class Receiver(Generic[M]):
             if rec is None:
                 return False
             if self.faults is None:
-                return self._deliver(rec)
+                ok = self._deliver(rec)
             else:
                 t = self.fault_time(rec.msg) if self.fault_time is not None else rx_mono
                 self.faults.push(rec, rx_mono if t is None else t, link=rec.msg.sender)
-            return True
+                ok = True
+            if self.on_arrival is not None:
+                try:
+                    self.on_arrival(rec)
+                except Exception as exc:
+                    self._reject("handler_error", f"{type(exc).__name__}: {exc}")
+            return ok
         except Exception as exc:  # pragma: no cover - the safety net for zenoh's thread
             self._reject("internal", f"{type(exc).__name__}: {exc}")
             return False
