@@ -390,9 +390,9 @@ def _clearance_in_box(
 ) -> Array:
     """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi] (origin inside)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_face = np.where(directions > 0, (box_hi - origin) / directions, (box_lo - origin) / directions)
-    t_box = np.nan_to_num(t_face, nan=np.inf, posinf=np.inf, neginf=np.inf).min(axis=1)
-    t_max = np.minimum(max_range, np.maximum(t_box, 0.0))
+        inv = 1.0 / directions
+        t = np.where(directions > 0, (box_hi - origin) * inv, np.where(directions < 0, (box_lo - origin) * inv, np.inf))
+    t_max = np.minimum(max_range, np.maximum(t.min(axis=1), 0.0))
     return world.clearance(origin, directions, t_max, radius)
 
 
