@@ -1,0 +1,220 @@
+"""The AM planner: properties on random problems, closed-loop scenarios, and bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agent import bernstein
+from agent.core import AgentCore
+from agent.errors import PlannerInputError
+from agent.params import PlannerParams
+from agent.planner import braking_trajectory, plan, sample_neighbours
+from agent.types import DroneState, Guidance, Neighbour, Plan, PlanStatus, Trajectory
+from agent.world import AnalyticWorld, Box, empty_world
+from sim.core import DroneSpec, Simulator
+
+P = PlannerParams()
+SAFE_SEMI = np.array([0.2, 0.2, 0.4])  # the paper's collision ellipsoid (2 s per axis, Theta = diag(1, 1, 2))
+
+
+def line_trajectory(p0, v, t0=0.0, params: PlannerParams = P) -> Trajectory:
+    """A constant-velocity trajectory as Bernstein coefficients (exact: a line is a degree-1 polynomial)."""
+    n, T = params.degree, params.horizon_s
+    p0, v = np.asarray(p0, float), np.asarray(v, float)
+    s = np.arange(n + 1) / n
+    return Trajectory(coeffs=p0 + s[:, None] * (v * T), t0=t0, horizon=T)
+
+
+def independent_check(pl: Plan, state: DroneState, neighbours, world, params: PlannerParams) -> list[str]:
+    """Constraint check at all K samples, written independently of the planner's own verification."""
+    t = state.t + np.linspace(0.0, params.horizon_s, params.num_samples)
+    tr = pl.trajectory
+    p, v, a = tr.position(t), tr.velocity(t), tr.acceleration(t)
+    bad = []
+    if not np.allclose(p[0], state.p, atol=1e-9) or not np.allclose(v[0], state.v, atol=1e-9):
+        bad.append("initial position/velocity")
+    if not np.allclose(a[0], state.a, atol=1e-7):
+        bad.append("initial acceleration")
+    if np.linalg.norm(v[1:], axis=1).max() > params.v_max + params.tol_speed:
+        bad.append("speed")
+    f = np.linalg.norm(a[1:] + [0, 0, params.gravity], axis=1)
+    if f.max() > params.f_max_g * params.gravity + params.tol_thrust or f.min() < params.f_min_g * params.gravity - params.tol_thrust:
+        bad.append("thrust")
+    for nb in neighbours:
+        xi = nb.trajectory.position(t)
+        metric = np.linalg.norm((p - xi) / np.asarray(params.ellipsoid_semi_axes), axis=1)
+        if metric[1:].min() < min(1.0, metric[0]) - params.tol_ellipsoid:
+            bad.append(f"ellipsoid vs {nb.id}")
+    d = world.distance(p)
+    if d[1:].min() < min(params.drone_radius, d[0]) - params.tol_obstacle:
+        bad.append("obstacle")
+    lo, hi = world.bounds
+    r = params.drone_radius
+    if np.any(p[1:] < lo + r - params.tol_bounds) or np.any(p[1:] > hi - r + params.tol_bounds):
+        bad.append("bounds")
+    return bad
+
+
+WORLD = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3), boxes=[Box((0.8, -0.6, 0.0), (1.4, 0.6, 3.0))])
+
+vec = st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).map(np.array)
+
+
+@st.composite
+def problems(draw):
+    p = np.array([draw(st.floats(-3, -0.5)), draw(st.floats(-3, 3)), draw(st.floats(0.5, 2.5))])
+    v = draw(vec) * draw(st.floats(0, 1.2)) / np.sqrt(3)
+    a = draw(vec) * draw(st.floats(0, 2.0)) / np.sqrt(3)
+    goal = np.array([draw(st.floats(-3.5, 3.5)), draw(st.floats(-3.5, 3.5)), draw(st.floats(0.5, 2.5))])
+    neighbours = []
+    for j in range(draw(st.integers(0, 5))):
+        q = p + np.array([draw(st.floats(-2.5, 2.5)), draw(st.floats(-2.5, 2.5)), draw(st.floats(-0.8, 0.8))])
+        if np.linalg.norm((q - p) / np.asarray(P.ellipsoid_semi_axes)) < 1.3:
+            continue  # start each problem outside every neighbour's ellipsoid
+        neighbours.append(Neighbour(f"n{j}", line_trajectory(q, draw(vec) * 0.8)))
+    return DroneState(0.0, p, v, a), Guidance.free_space(goal), neighbours
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems())
+def test_ok_plans_meet_initial_conditions_and_every_constraint(problem):
+    state, guidance, neighbours = problem
+    if WORLD.distance(guidance.goal[None])[0] < 0.3 or WORLD.distance(state.p[None])[0] < 0.3:
+        return
+    pl = plan(state, guidance, neighbours, WORLD, P)
+    # Every plan starts exactly at the current state, whatever its status.
+    assert np.allclose(pl.trajectory.position(state.t)[0], state.p, atol=1e-9)
+    bad = independent_check(pl, state, neighbours, WORLD, P)
+    if pl.status in (PlanStatus.OK, PlanStatus.UNCONVERGED):
+        assert bad == [], f"{pl.status} plan violates {bad}"
+    else:
+        assert pl.message, "a fallback plan must say why"
+
+
+def test_bernstein_derivatives_match_finite_differences():
+    rng = np.random.default_rng(0)
+    c = rng.normal(size=(11, 3))
+    tr = Trajectory(coeffs=c, t0=1.0, horizon=3.0)
+    t = np.linspace(1.2, 3.8, 9)
+    h = 1e-5
+    assert np.allclose((tr.position(t + h) - tr.position(t - h)) / (2 * h), tr.velocity(t), atol=1e-6)
+    assert np.allclose((tr.velocity(t + h) - tr.velocity(t - h)) / (2 * h), tr.acceleration(t), atol=1e-5)
+    ic = bernstein.initial_coefficients(10, 3.0, np.ones(3), np.full(3, 0.5), np.full(3, -0.2))
+    tr2 = Trajectory(coeffs=np.vstack([ic, rng.normal(size=(8, 3))]), t0=0.0, horizon=3.0)
+    s = tr2.state(0.0)
+    assert np.allclose(s.p, 1) and np.allclose(s.v, 0.5) and np.allclose(s.a, -0.2)
+
+
+def test_neighbour_sampling_holds_beyond_horizon():
+    tr = line_trajectory([0, 0, 1], [1, 0, 0], t0=0.0)
+    xi = sample_neighbours([Neighbour("a", tr)], np.array([0.0, 1.5, 3.0, 10.0]))
+    assert np.allclose(xi[0, :, 0], [0.0, 1.5, 3.0, 3.0])
+
+
+def test_braking_plan_comes_to_rest():
+    s = DroneState(0.0, [0, 0, 1], [1.2, 0.0, 0.0], [0.0, 0.0, 0.0])
+    tr = braking_trajectory(s, P)
+    v_end = np.linalg.norm(tr.velocity(np.array([P.horizon_s * 0.99]))[0])
+    assert v_end < 0.1 and np.allclose(tr.position(0.0)[0], s.p)
+
+
+# ---------------------------------------------------------------------------------------- closed loop
+
+
+def fly(world, starts, goals, params=P, t_max=30.0):
+    """Synchronous swarm loop (plans shared from the previous tick) with the simulator's strict checks."""
+    ids = [f"d{i}" for i in range(len(starts))]
+    sim = Simulator(world, [DroneSpec(i, s, g) for i, s, g in zip(ids, starts, goals, strict=True)],
+                    dt=params.replan_period_s, time_limit_s=t_max)
+    cores = {i: AgentCore(i, world, params) for i in ids}
+    for i, g in zip(ids, goals, strict=True):
+        cores[i].set_goal(g)
+    shared: dict[str, Plan] = {}
+    statuses: dict[str, int] = {}
+    while not sim.done:
+        states = sim.states()
+        new = {}
+        for i in ids:
+            nbs = [Neighbour(j, shared[j].trajectory) for j in ids if j != i and j in shared]
+            new[i] = cores[i].step(states[i], nbs)
+            statuses[new[i].status.value] = statuses.get(new[i].status.value, 0) + 1
+        for i in ids:
+            sim.set_plan(i, new[i].trajectory)
+        shared = new
+        sim.step()
+    return sim.summary(), statuses
+
+
+def test_single_drone_reaches_goal_behind_a_wall_of_boxes():
+    wall = [Box((-0.2, -3.5, 0.0), (0.2, 3.0, 3.0))]  # a wall with a way round at y > 3
+    world = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3), boxes=wall)
+    from agent.gridworld import GridWorld
+
+    grid = GridWorld.from_boxes(wall, (-4, -4, 0), (4, 4, 3), resolution=0.1)
+    for w in (grid, world):
+        summary, statuses = fly(w, [np.array([-2.0, 0.0, 1.0])], [np.array([2.0, 0.0, 1.0])], t_max=25.0)
+        assert summary.success, (summary, statuses)
+        assert summary.min_obstacle_distance_m >= 0.1
+
+
+def test_two_drones_swapping_head_on_pass_safely():
+    starts = [np.array([-2.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0])]
+    summary, _ = fly(empty_world(), starts, starts[::-1], t_max=20.0)
+    assert summary.success
+    assert summary.min_inter_agent_ellipsoid >= 1.0
+
+
+def test_eight_drones_swap_on_a_circle():
+    n = 8
+    ang = 2 * np.pi * np.arange(n) / n
+    ring = np.stack([2.0 * np.cos(ang), 2.0 * np.sin(ang), np.ones(n)], axis=1)
+    summary, statuses = fly(AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3)), ring, -ring * [1, 1, -1], t_max=30.0)
+    assert summary.all_reached, statuses
+    assert summary.min_inter_agent_ellipsoid >= 1.0  # the paper's ellipsoid, at the integration rate
+    assert not summary.collided
+
+
+# ---------------------------------------------------------------------------------------- bad input
+
+
+def test_nan_state_is_rejected():
+    with pytest.raises(PlannerInputError, match="finite"):
+        DroneState(0.0, [np.nan, 0, 1])
+
+
+def test_goal_outside_bounds_is_rejected():
+    with pytest.raises(PlannerInputError, match="outside the world bounds"):
+        plan(DroneState(0.0, [0, 0, 1]), Guidance.free_space([50, 0, 1]), [], empty_world(), P)
+
+
+def test_empty_neighbour_list_is_fine():
+    pl = plan(DroneState(0.0, [0, 0, 1]), Guidance.free_space([1, 0, 1]), [], empty_world(), P)
+    assert pl.status is PlanStatus.OK and pl.neighbours_used == 0
+
+
+def test_duplicate_neighbour_ids_are_rejected():
+    nb = Neighbour("x", line_trajectory([1, 1, 1], [0, 0, 0]))
+    with pytest.raises(PlannerInputError, match="duplicate neighbour ids: x"):
+        plan(DroneState(0.0, [0, 0, 1]), Guidance.free_space([1, 0, 1]), [nb, nb], empty_world(), P)
+
+
+@pytest.mark.parametrize("field,value", [("horizon_s", 0.0), ("num_samples", 1), ("v_max", -1.0),
+                                         ("replan_period_s", float("nan")), ("goal_samples", 100)])
+def test_bad_parameters_are_rejected(field, value):
+    with pytest.raises(PlannerInputError, match=field):
+        dataclasses.replace(P, **{field: value})
+
+
+def test_unknown_planner_parameter_is_named():
+    with pytest.raises(PlannerInputError, match="unknown planner parameter.*bogus"):
+        PlannerParams.from_dict({"bogus": 1})
+
+
+def test_non_state_input_is_rejected():
+    with pytest.raises(PlannerInputError, match="DroneState"):
+        plan("not a state", Guidance.free_space([1, 0, 1]), [], empty_world(), P)  # type: ignore[arg-type]
