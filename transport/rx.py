@@ -190,7 +190,9 @@ class Receiver(Generic[M]):
         """zenoh subscriber callback. Never raises."""
         try:
             kind = getattr(sample, "kind", None)
-            if kind is not None and getattr(kind, "name", "PUT") != "PUT":
+            # zenoh's SampleKind has no ``name``: its str() is "SampleKind.PUT" / "SampleKind.DELETE".
+            kind_name = getattr(kind, "name", None) or str(kind).rsplit(".", 1)[-1]
+            if kind is not None and kind_name != "PUT":
                 self._reject("delete", str(sample.key_expr))
                 return
             self.on_payload(str(sample.key_expr), sample.payload.to_bytes())
