@@ -38,8 +38,13 @@ deliverable at ``t0 + d`` (d = delay + jitter, per-link seeded draws; dropped on
 2. releases every plan due at or before t_k (``Receiver.poll(t_k)``; duplicates and reordered-older copies
    are rejected by the sequence check and counted);
 3. uses, per neighbour, the freshest delivered plan of a tick < k, as is (a delayed plan still predicts where
-   the neighbour goes); a freshest plan older than ``stale_after_s`` (t_k - t0), or none at all after an
-   earlier one, makes the neighbour stale: held in place at where that plan puts it at t_k.
+   the neighbour goes); a freshest plan older than ``stale_after_s`` (t_k - t0) makes the neighbour *stale*
+   (event ``neighbour_stale``), and it is still predicted by that last plan: a drone without a new plan keeps
+   flying its last one (the sim does; so does a trajectory-following autopilot), and beyond the plan's
+   horizon the trajectory holds its end point -- held in place. Holding a stale but moving neighbour at its
+   current position instead was measured to be unsafe: after a CPU stall two drones swapping through the
+   centre each held the other in place and collided. Lost (dead) neighbours, and neighbours the sim did not
+   accept, are held in place.
 
 Realtime (``--mode realtime``, `Agent.run_realtime`): the agent replans every ``replan_period_s`` of wall time
 with the freshest data. Planning takes time and plans travel, so a plan computed now must start where the
@@ -49,8 +54,9 @@ drone *will be* when the sim starts flying it: the agent estimates the sim time 
 (within ``track_tol_*``), else the measured state extrapolated at constant acceleration. The plan's ``t0`` is
 ``t_apply`` and the sim splices plans by their t0 (`sim.process`), so the switch from the previous plan to the
 new one is continuous. Neighbours: the freshest plan each (faults in wall time: ``poll(time.monotonic())``);
-older than ``stale_after_s`` (sim time since its t0) -> held in place, with the same events. An own state
-older than ``state_stale_s`` (wall) is not planned from (``input_timeout`` event).
+older than ``stale_after_s`` (sim time since its t0) -> stale as in lockstep (event; still predicted by its
+last plan); lost -> held in place where the sim keeps it. An own state older than ``state_stale_s`` (wall)
+is not planned from (``input_timeout`` event).
 
 Every receiver only accepts its legitimate senders (clock and state: the sim; goals: the coordinator or the
 sim; plans: ``--peers``, else any valid id; sim events: the sim), so forged or malformed traffic is rejected
@@ -618,7 +624,7 @@ class Agent:
         why: str,
         trajectory_cls: Any,
     ) -> Trajectory:
-        """``j`` held in place (stale or lost): an event on the transition; the trajectory staying there."""
+        """``j`` held in place (lost, not accepted): an event on the transition; a trajectory staying put."""
         assert self.params is not None
         traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
         p = info.hold_at if info.hold_at is not None else traj.position(min(t, last.t0 + last.horizon))[0]
@@ -634,6 +640,14 @@ class Agent:
             self.event(EventKindAgent.NEIGHBOUR_STALE, t=t, id=j, last_t0=last.t0, why=why)
         return held_trajectory(p, t_hold, self.params.horizon_s, self.params.degree)
 
+    def _stale(self, j: str, info: _NeighbourInfo, t: float, last: PlanMsg, why: str) -> None:
+        """``j``'s freshest plan is older than ``stale_after_s``: announced once; the caller still uses it."""
+        if not info.stale:
+            info.stale = True
+            self.count("neighbour_stale")
+            log.warning("t=%.3f: neighbour %s stale (%s); predicted by its last plan", t, j, why)
+            self.event(EventKindAgent.NEIGHBOUR_STALE, t=t, id=j, last_t0=last.t0, why=why)
+
     def _fresh(self, j: str, info: _NeighbourInfo, t: float) -> None:
         if info.stale:
             info.stale = False
@@ -644,7 +658,8 @@ class Agent:
         self, k: int, t: float, accepted: Sequence[str], neighbour_cls: Any, trajectory_cls: Any
     ) -> list[Neighbour]:
         """Lockstep under injected faults (module docstring): per neighbour the freshest plan delivered by t_k
-        (of a tick < k) as is; stale (older than ``stale_after_s``), lost or not accepted -> held in place."""
+        (of a tick < k) as is, stale ones too (older than ``stale_after_s``: an event); lost or not accepted
+        -> held in place."""
         out = []
         acc = set(accepted)
         order = [*accepted, *sorted(j for j in self.neighbours if j not in acc)]
@@ -654,11 +669,14 @@ class Agent:
             if info is None or last is None:
                 continue
             age = t - last.t0
-            if info.lost or j not in acc or age > self.opts.stale_after_s + 1e-9:
-                why = "lost" if info.lost else ("not accepted" if j not in acc else f"age {age:.3f} s")
+            if info.lost or j not in acc:
+                why = "lost" if info.lost else "not accepted"
                 traj = self._hold(j, info, last, t, t, why, trajectory_cls)
             else:
-                self._fresh(j, info, t)
+                if age > self.opts.stale_after_s + 1e-9:
+                    self._stale(j, info, t, last, f"age {age:.3f} s")
+                else:
+                    self._fresh(j, info, t)
                 if last.tick != k - 1:
                     self.count("delayed_plans_used")
                 traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
@@ -754,11 +772,13 @@ class Agent:
             if last is None:
                 continue
             age = sim_now - last.t0
-            if info.lost or age > self.opts.stale_after_s:
-                why = "lost" if info.lost else f"age {age:.3f} s"
-                traj = self._hold(j, info, last, sim_now, t_apply, why, Trajectory)
+            if info.lost:
+                traj = self._hold(j, info, last, sim_now, t_apply, "lost", Trajectory)
             else:
-                self._fresh(j, info, sim_now)
+                if age > self.opts.stale_after_s:
+                    self._stale(j, info, sim_now, last, f"age {age:.3f} s")
+                else:
+                    self._fresh(j, info, sim_now)
                 traj = Trajectory(last.coeffs, last.t0, last.horizon)
             neighbours.append(Neighbour(j, traj))
         wait_ms = 1000.0 * (time.perf_counter() - w0)
