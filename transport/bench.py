@@ -17,6 +17,7 @@ import time
 import timeit
 
 import numpy as np
+import zenoh
 
 from transport.config import add_zenoh_args, config_from_args, free_tcp_port, make_config, router_endpoint
 from transport.keys import DEFAULT_SWARM, Kind, Role, key_for, wildcard
@@ -39,7 +40,8 @@ def run_publisher(ns: argparse.Namespace) -> int:
     kind = Kind(ns.kind)
     with open_session(cfg, retry_for_s=5.0) as session:
         _token = declare_alive(session, ns.swarm, Role.AGENT, ns.id)
-        pub = MsgPublisher(session, key_for(kind, ns.swarm, ns.id), ns.id)
+        pub = MsgPublisher(session, key_for(kind, ns.swarm, ns.id), ns.id,
+                           congestion_control=zenoh.CongestionControl.BLOCK)  # no drops under CPU load
         coeffs = np.zeros((COEFF_ROWS, 3))
         period = 1.0 / ns.rate
         print("ready", flush=True)
