@@ -36,7 +36,7 @@ class AgentCore:
         self.last_guidance: Guidance | None = None
 
     def set_goal(self, goal: Array | Sequence[float]) -> None:
-        """New mission goal. Raises GuidanceError if it cannot be flown to (outside bounds, in an obstacle)."""
+        """New mission goal; GuidanceError if it cannot be flown to (outside bounds, in an obstacle)."""
         g = np.asarray(goal, dtype=np.float64).reshape(-1)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise GuidanceError(f"{self.id}: goal must be a finite 3-vector (got {goal!r})")

@@ -45,8 +45,12 @@ class PlannerParams:
     max_iterations: int = 200
     warm_start_duals: bool = True  # start each solve from the previous solve's penalties and multipliers
     rho_warm_decay: float = 0.1  # factor on the previous final penalties when warm-starting
-    lambda_warm_decay: float = 0.0  # factor on the previous multipliers when warm-starting (0: penalties only)
-    multipliers: str = "coefficients"  # "coefficients" (AMSwarm: lambda in coefficient space) or "rows" (ADMM)
+    lambda_warm_decay: float = (
+        0.0  # factor on the previous multipliers when warm-starting (0: penalties only)
+    )
+    multipliers: str = (
+        "coefficients"  # "coefficients" (AMSwarm: lambda in coefficient space) or "rows" (ADMM)
+    )
     residual_threshold: float = 0.005
     rho_init: float = 10.0
     rho_growth: float = 1.6
@@ -76,7 +80,9 @@ class PlannerParams:
         if not 0 <= self.f_min_g < 1 < self.f_max_g:
             problems.append(f"need 0 <= f_min_g < 1 < f_max_g (got {self.f_min_g}, {self.f_max_g})")
         if len(self.ellipsoid_semi_axes) != 3 or min(self.ellipsoid_semi_axes) <= 0:
-            problems.append(f"ellipsoid_semi_axes must be three positive numbers (got {self.ellipsoid_semi_axes})")
+            problems.append(
+                f"ellipsoid_semi_axes must be three positive numbers (got {self.ellipsoid_semi_axes})"
+            )
         if self.drone_radius < 0 or self.obstacle_margin < 0:
             problems.append("drone_radius and obstacle_margin must be >= 0")
         if self.max_iterations < 1:

@@ -1,8 +1,8 @@
 """The AMSwarmX per-drone trajectory planner: augmented-Lagrangian alternating minimisation (AM).
 
-Decision variables are the Bernstein coefficients of the trajectory, per axis. The first three coefficients are
-fixed by the current position, velocity and acceleration (exact equality constraints), the remaining
-m = n - 2 per axis are free: X (m, 3). Every sampled quantity is affine in X: q_k = A_k X + o_k.
+Decision variables are the Bernstein coefficients of the trajectory, per axis. The first three
+coefficients are fixed by the current position, velocity and acceleration (exact equality constraints),
+the remaining m = n - 2 per axis are free: X (m, 3). Every sampled quantity is affine in X: q_k = A_k X + o_k.
 
 Each quadratic constraint is written in polar form (AMSwarm, AMSwarmX Sec. III):
 
@@ -178,7 +178,11 @@ def ellipsoid_floor(p0: Array, neighbour_positions: Array, semi: Array, params: 
 
 
 def _validate_inputs(
-    state: DroneState, guidance: Guidance, neighbours: Sequence[Neighbour], world: World, params: PlannerParams
+    state: DroneState,
+    guidance: Guidance,
+    neighbours: Sequence[Neighbour],
+    world: World,
+    params: PlannerParams,
 ) -> None:
     if not isinstance(state, DroneState):
         raise PlannerInputError(f"state must be a DroneState (got {type(state).__name__})")
@@ -187,7 +191,9 @@ def _validate_inputs(
     lo, hi = world.bounds
     for name, point in (("goal", guidance.goal), ("final goal", guidance.final_goal)):
         if np.any(point < lo) or np.any(point > hi):
-            raise PlannerInputError(f"{name} {point.tolist()} is outside the world bounds {lo.tolist()}..{hi.tolist()}")
+            raise PlannerInputError(
+                f"{name} {point.tolist()} is outside the world bounds {lo.tolist()}..{hi.tolist()}"
+            )
     ids = [nb.id for nb in neighbours]
     if len(set(ids)) != len(ids):
         dup = sorted({i for i in ids if ids.count(i) > 1})
@@ -226,9 +232,10 @@ def plan(
     # Previous plan sampled at this horizon's times: warm start, culling and fallback.
     prev_pos = previous.trajectory.position(times) if previous is not None else None
 
-    # Neighbours: sample their shared trajectories at our times. Only (neighbour, sample) pairs the drone can
-    # reach enter the inter-agent constraints: at time tau_k the drone is within v_max tau_k of where it is now,
-    # so a neighbour sample farther than that plus the largest semi-axis can never be violated (exact culling).
+    # Neighbours: sample their shared trajectories at our times. Only (neighbour, sample) pairs the drone
+    # can reach enter the inter-agent constraints: at time tau_k the drone is within v_max tau_k of where it
+    # is now, so a neighbour sample farther than that plus the largest semi-axis can never be violated
+    # (exact culling).
     xi_all = sample_neighbours(neighbours, times)  # (N, K, 3)
     semi = np.asarray(params.ellipsoid_semi_axes)
     # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
@@ -243,7 +250,11 @@ def plan(
     n_nb = int(rows.any(axis=1).sum())
 
     # Cost: goal on the last kappa samples + jerk smoothness.
-    w_goal = params.w_goal_near if np.linalg.norm(state.p - guidance.final_goal) < params.near_goal_m else params.w_goal
+    w_goal = (
+        params.w_goal_near
+        if np.linalg.norm(state.p - guidance.final_goal) < params.near_goal_m
+        else params.w_goal
+    )
     kap = params.goal_samples
     goal_rows = B.free_pos[-kap:]
     q_cost = w_goal * goal_rows.T @ goal_rows + params.w_smooth * B.gram_jerk
@@ -256,8 +267,8 @@ def plan(
     lo, hi = world.bounds
     box_lo, box_hi = lo + params.drone_radius, hi - params.drone_radius
     p_r = np.minimum(np.maximum(guidance.attractor, box_lo), box_hi)
-    # The attractor must be free for its region to exist; if it is not (bad guidance), the drone's own position
-    # is the centre of the free region.
+    # The attractor must be free for its region to exist; if it is not (bad guidance), the drone's own
+    # position is the centre of the free region.
     if world.distance(p_r[None])[0] < radius:
         p_r = state.p.copy()
 
@@ -267,27 +278,37 @@ def plan(
     else:
         X = B.pinv_pos @ (np.broadcast_to(state.p, (K - 1, 3)) - pos_fix)
 
-    # All polar constraint rows stacked: value_r = M_r X + O_r, projected onto {C_r + S_r d w : lo_r <= d <= hi_r}.
+    # All polar constraint rows stacked: value_r = M_r X + offs_r, projected onto
+    # {C_r + S_r d w : lo_r <= d <= hi_r}.
     # Row blocks: velocity | thrust | obstacle | inter-agent (one block of K-1 rows per neighbour).
     k1 = K - 1
     M = np.vstack([B.free_vel, B.free_acc, B.free_pos, B.free_pos[nb_k]])
     MT = np.ascontiguousarray(M.T)
-    O = np.vstack([vel_fix, acc_fix_g, pos_fix, pos_fix[nb_k]])
+    offs = np.vstack([vel_fix, acc_fix_g, pos_fix, pos_fix[nb_k]])
     C = np.vstack([np.zeros((2 * k1, 3)), np.broadcast_to(p_r, (k1, 3)), xi])
     S = np.ones_like(C)
     S[3 * k1 :] = semi
     inv_S = 1.0 / S
     lo_r = np.concatenate([np.zeros(k1), np.full(k1, f_lo), np.zeros(k1), nb_floor[:, 1:][nb_j, nb_k]])
-    hi_r = np.concatenate([np.full(k1, params.v_max), np.full(k1, f_hi), np.zeros(k1), np.full(n_rows_nb, np.inf)])
+    hi_r = np.concatenate(
+        [np.full(k1, params.v_max), np.full(k1, f_hi), np.zeros(k1), np.full(n_rows_nb, np.inf)]
+    )
     obs = slice(2 * k1, 3 * k1)
     nbr = slice(3 * k1, None)
-    turn_sin, turn_cos = math.sin(math.radians(params.ellipsoid_turn_deg)), math.cos(math.radians(params.ellipsoid_turn_deg))
+    turn_sin, turn_cos = (
+        math.sin(math.radians(params.ellipsoid_turn_deg)),
+        math.cos(math.radians(params.ellipsoid_turn_deg)),
+    )
     n_groups = 4 if n_rows_nb else 3
-    starts = np.arange(n_groups) * k1  # reduceat offsets of the groups velocity, thrust, obstacle, inter-agent
+    starts = (
+        np.arange(n_groups) * k1
+    )  # reduceat offsets of the groups velocity, thrust, obstacle, inter-agent
     group_of_row = np.repeat(np.arange(n_groups), [k1, k1, k1, n_rows_nb][:n_groups])
     m = B.free_pos.shape[1]
     nb_rows = B.free_pos[nb_k]
-    grams = np.stack([B.gram_vel, B.gram_acc, B.gram_pos, nb_rows.T @ nb_rows][:n_groups]).reshape(n_groups, m * m)
+    grams = np.stack([B.gram_vel, B.gram_acc, B.gram_pos, nb_rows.T @ nb_rows][:n_groups]).reshape(
+        n_groups, m * m
+    )
     rho = np.full(n_groups, float(params.rho_init))
     if params.warm_start_duals and previous is not None and previous.warm is not None:
         # Warm start from the previous solve of this drone: its final penalties (relaxed by rho_warm_decay)
@@ -299,7 +320,7 @@ def plan(
     else:
         lam_warm = None
     rho_r = rho[group_of_row][:, None]
-    u = np.zeros_like(O)  # scaled multipliers lambda / rho, one per constraint row (ADMM form)
+    u = np.zeros_like(offs)  # scaled multipliers lambda / rho, one per constraint row (ADMM form)
     lam_c = lam_warm.copy() if lam_warm is not None else np.zeros((m, 3))  # or: coefficient-space (AMSwarm)
     row_duals = params.multipliers == "rows"
     res = np.zeros(n_groups)
@@ -309,7 +330,7 @@ def plan(
 
     for it in range(params.max_iterations):
         iterations = it + 1
-        Y = M @ X + O
+        Y = M @ X + offs
 
         # Steps 1-2: angles (direction of q) and lengths (|q| clipped) -> projection z of Y + lambda / rho.
         q = (Y + u - C) * inv_S if row_duals else (Y - C) * inv_S
@@ -343,26 +364,34 @@ def plan(
         else:
             lam_c -= MT @ (rho_r * e)
         grow = res > thr
-        new_rho = np.where(grow, np.minimum(rho * params.rho_growth, params.rho_max),
-                           np.maximum(rho * params.rho_relax, params.rho_init))
+        new_rho = np.where(
+            grow,
+            np.minimum(rho * params.rho_growth, params.rho_max),
+            np.maximum(rho * params.rho_relax, params.rho_init),
+        )
         if not np.array_equal(new_rho, rho):
             new_rho_r = new_rho[group_of_row][:, None]
             if row_duals:
                 u *= rho_r / new_rho_r  # keep lambda = rho * u unchanged
             rho, rho_r = new_rho, new_rho_r
 
-        # Step 3: coefficients from (Q_cost + sum_g rho_g A_g'A_g) X = l_cost + sum_g rho_g A_g'(z_g - o_g - u_g).
+        # Step 3: coefficients from the linear system
+        # (Q_cost + sum_g rho_g A_g'A_g) X = l_cost + sum_g rho_g A_g'(z_g - o_g) + lambda.
         Q = q_cost + (rho @ grams).reshape(m, m)
         if row_duals:
-            rhs = l_cost + MT @ (rho_r * (z - O - u))
+            rhs = l_cost + MT @ (rho_r * (z - offs - u))
         else:
-            rhs = l_cost + MT @ (rho_r * (z - O)) + lam_c
+            rhs = l_cost + MT @ (rho_r * (z - offs)) + lam_c
         _, X, info = dposv(Q, rhs)  # Q is symmetric positive definite (jerk cost + penalties)
         if info != 0:
             X = np.linalg.lstsq(Q, rhs, rcond=None)[0]
 
-    residual = {"velocity": float(res[0]), "thrust": float(res[1]), "obstacle": float(res[2]),
-                "inter_agent": float(res[3]) if n_rows_nb else 0.0}
+    residual = {
+        "velocity": float(res[0]),
+        "thrust": float(res[1]),
+        "obstacle": float(res[2]),
+        "inter_agent": float(res[3]) if n_rows_nb else 0.0,
+    }
     coeffs = np.vstack([c_fix, X])
     candidate = Trajectory(coeffs=coeffs, t0=state.t, horizon=T)
     positions = B.W @ coeffs
@@ -370,7 +399,9 @@ def plan(
     status = PlanStatus.OK if converged else PlanStatus.UNCONVERGED
     message = ""
     if not check.ok:
-        candidate, positions, status, message = _fallback(state, times, B, c_fix, previous, xi_all, world, params, check)
+        candidate, positions, status, message = _fallback(
+            state, times, B, c_fix, previous, xi_all, world, params, check
+        )
 
     return Plan(
         trajectory=candidate,
@@ -386,12 +417,20 @@ def plan(
 
 
 def _clearance_in_box(
-    world: World, origin: Array, directions: Array, max_range: Array, radius: float, box_lo: Array, box_hi: Array
+    world: World,
+    origin: Array,
+    directions: Array,
+    max_range: Array,
+    radius: float,
+    box_lo: Array,
+    box_hi: Array,
 ) -> Array:
-    """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi] (origin inside)."""
+    """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi]."""
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / directions
-        t = np.where(directions > 0, (box_hi - origin) * inv, np.where(directions < 0, (box_lo - origin) * inv, np.inf))
+        t = np.where(
+            directions > 0, (box_hi - origin) * inv, np.where(directions < 0, (box_lo - origin) * inv, np.inf)
+        )
     t_max = np.minimum(max_range, np.maximum(t.min(axis=1), 0.0))
     return world.clearance(origin, directions, t_max, radius)
 
@@ -425,7 +464,10 @@ def _fallback(
         tr = previous.trajectory
         pos = tr.position(times)
         # The previous plan is only usable if it continues from where the drone is now.
-        if np.linalg.norm(pos[0] - state.p) < 1e-6 and np.linalg.norm(tr.velocity(times[:1])[0] - state.v) < 1e-6:
+        if (
+            np.linalg.norm(pos[0] - state.p) < 1e-6
+            and np.linalg.norm(tr.velocity(times[:1])[0] - state.v) < 1e-6
+        ):
             ver = verify(pos, tr.velocity(times), tr.acceleration(times), xi_all, world, params)
             options.append((tr, pos, PlanStatus.FALLBACK_PREVIOUS, ver))
     brake = braking_trajectory(state, params)
@@ -437,11 +479,18 @@ def _fallback(
         if ver.ok:
             return tr, pos, status, f"solve failed verification ({why})"
     tr, pos, _, ver = min(options, key=lambda o: o[3].worst)
-    return tr, pos, PlanStatus.INFEASIBLE, f"no candidate verified ({why}; best fallback: {'; '.join(ver.reasons)})"
+    return (
+        tr,
+        pos,
+        PlanStatus.INFEASIBLE,
+        f"no candidate verified ({why}; best fallback: {'; '.join(ver.reasons)})",
+    )
 
 
 def min_ellipsoid_metric(positions: Array, neighbour_positions: Array, semi_axes: Sequence[float]) -> float:
     """Smallest ||S^-1 (p_k - xi_jk)|| over samples and neighbours (inf without neighbours)."""
     if neighbour_positions.shape[0] == 0:
         return math.inf
-    return float(np.linalg.norm((positions[None] - neighbour_positions) / np.asarray(semi_axes), axis=2).min())
+    return float(
+        np.linalg.norm((positions[None] - neighbour_positions) / np.asarray(semi_axes), axis=2).min()
+    )

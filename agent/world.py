@@ -30,7 +30,7 @@ class World(Protocol):
         ...
 
     def clearance(self, origin: Array, directions: Array, max_range: Array | float, radius: float) -> Array:
-        """Ray-cast clearance d* (N,) along unit directions (N, 3) from one origin (3,) or per-ray origins (N, 3).
+        """Ray-cast clearance d* (N,) along unit directions (N, 3) from one origin (3,) or origins (N, 3).
 
         The largest t in [0, max_range] such that every point of the segment origin -> origin + t * direction
         is at least `radius` from occupied space; 0 when the origin itself is closer than `radius`.
@@ -146,5 +146,7 @@ class AnalyticWorld:
         return np.minimum(t, rng)
 
 
-def empty_world(lo: Sequence[float] = (-10.0, -10.0, 0.0), hi: Sequence[float] = (10.0, 10.0, 4.0)) -> AnalyticWorld:
+def empty_world(
+    lo: Sequence[float] = (-10.0, -10.0, 0.0), hi: Sequence[float] = (10.0, 10.0, 4.0)
+) -> AnalyticWorld:
     return AnalyticWorld(lo=lo, hi=hi)

@@ -1,8 +1,8 @@
 """`swarmx bench solve`: time the AM solver alone over a fixed, seeded problem set.
 
-The problems are taken from closed-loop rollouts (synchronous planning, perfect tracking), so each one carries
-what a real planning tick has: the current state mid-flight, guidance, neighbours' shared trajectories from the
-previous tick and the drone's own previous plan (warm start). Three families:
+The problems are taken from closed-loop rollouts (synchronous planning, perfect tracking), so each one
+carries what a real planning tick has: the current state mid-flight, guidance, neighbours' shared
+trajectories from the previous tick and the drone's own previous plan (warm start). Three families:
 
 - free:       one drone, empty world, random start and goal;
 - neighbours: 11 drones swapping across a circle of radius 2 m (10 neighbours close by);
@@ -45,7 +45,7 @@ def rollout(
     ticks: int,
     record: range,
 ) -> list[Problem]:
-    """Fly a swarm synchronously (perfect tracking) and record the planning problems of the ticks in `record`."""
+    """Fly a swarm synchronously (perfect tracking); record the planning problems of the ticks in `record`."""
     ids = [f"d{i}" for i in range(len(starts))]
     cores = {i: AgentCore(i, world, params) for i in ids}
     for i, goal in zip(ids, goals, strict=True):
@@ -71,8 +71,11 @@ def rollout(
 def obstacle_world(seed: int) -> GridWorld:
     """A 10 x 10 x 3 m box field with a wall (two gaps) and pillars, rasterised at 0.1 m."""
     rng = np.random.default_rng(seed)
-    boxes = [Box((-0.1, -5.0, 0.0), (0.1, -1.6, 3.0)), Box((-0.1, -0.8, 0.0), (0.1, 1.2, 3.0)),
-             Box((-0.1, 2.0, 0.0), (0.1, 5.0, 3.0))]
+    boxes = [
+        Box((-0.1, -5.0, 0.0), (0.1, -1.6, 3.0)),
+        Box((-0.1, -0.8, 0.0), (0.1, 1.2, 3.0)),
+        Box((-0.1, 2.0, 0.0), (0.1, 5.0, 3.0)),
+    ]
     for _ in range(8):
         c = rng.uniform([-4.0, -4.0], [4.0, 4.0])
         if abs(c[0]) < 0.8:
@@ -118,24 +121,34 @@ def independent_violations(pl: Plan, pr: Problem, params: PlannerParams) -> list
     if np.max(np.linalg.norm(v, axis=1)) > params.v_max + params.tol_speed:
         bad.append("speed")
     f = np.linalg.norm(a + [0.0, 0.0, params.gravity], axis=1)
-    if f.max() > params.f_max_g * params.gravity + params.tol_thrust or f.min() < params.f_min_g * params.gravity - params.tol_thrust:
+    if (
+        f.max() > params.f_max_g * params.gravity + params.tol_thrust
+        or f.min() < params.f_min_g * params.gravity - params.tol_thrust
+    ):
         bad.append("thrust")
     if pr.neighbours:
         xi = sample_neighbours(pr.neighbours, np.concatenate([[pr.state.t], t]))
-        rel = np.linalg.norm((np.concatenate([pr.state.p[None], p])[None] - xi) / params.ellipsoid_semi_axes, axis=2)
+        rel = np.linalg.norm(
+            (np.concatenate([pr.state.p[None], p])[None] - xi) / params.ellipsoid_semi_axes, axis=2
+        )
         if np.any(rel[:, 1:] < np.minimum(rel[:, :1], 1.0) - params.tol_ellipsoid):
             bad.append("ellipsoid")
     d0 = float(pr.world.distance(pr.state.p[None])[0])
     if pr.world.distance(p).min() < min(params.drone_radius, d0) - params.tol_obstacle:
         bad.append("obstacle")
     lo, hi = pr.world.bounds
-    if np.any(p < lo + params.drone_radius - params.tol_bounds) or np.any(p > hi - params.drone_radius + params.tol_bounds):
+    if np.any(p < lo + params.drone_radius - params.tol_bounds) or np.any(
+        p > hi - params.drone_radius + params.tol_bounds
+    ):
         bad.append("bounds")
     return bad
 
 
 def run(
-    params: PlannerParams | None = None, seed: int = 0, repeats: int = 1, problems: list[Problem] | None = None
+    params: PlannerParams | None = None,
+    seed: int = 0,
+    repeats: int = 1,
+    problems: list[Problem] | None = None,
 ) -> dict[str, object]:
     """Time every problem (best of `repeats`); `problems` replaces the default `problem_set(params, seed)`."""
     params = params or PlannerParams()
@@ -144,18 +157,21 @@ def run(
     for pr in problems[:20]:  # warm caches
         plan(pr.state, pr.guidance, pr.neighbours, pr.world, params, pr.previous)
     times: list[float] = []
+    cpu_times: list[float] = []  # CPU time of the solving thread: what the solve costs on a shared machine
     iters: list[int] = []
     converged = 0
     violations = 0
     by_family: dict[str, list[float]] = {}
     statuses: dict[str, int] = {}
     for pr in problems:
-        best = float("inf")
+        best = best_cpu = float("inf")
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             pl = plan(pr.state, pr.guidance, pr.neighbours, pr.world, params, pr.previous)
             best = min(best, (time.perf_counter() - t0) * 1e3)
+            best_cpu = min(best_cpu, (time.thread_time() - c0) * 1e3)
         times.append(best)
+        cpu_times.append(best_cpu)
         by_family.setdefault(pr.family, []).append(best)
         iters.append(pl.iterations)
         statuses[pl.status.value] = statuses.get(pl.status.value, 0) + 1
@@ -168,6 +184,8 @@ def run(
         "p50_ms": float(np.percentile(arr, 50)),
         "p95_ms": float(np.percentile(arr, 95)),
         "max_ms": float(arr.max()),
+        "cpu_p50_ms": float(np.percentile(cpu_times, 50)),
+        "cpu_p95_ms": float(np.percentile(cpu_times, 95)),
         "mean_iterations": float(statistics.fmean(iters)),
         "converged_fraction": converged / len(problems),
         "violations": violations,
@@ -182,7 +200,10 @@ def run(
 def format_report(r: dict[str, object]) -> str:
     lines = [
         f"swarmx bench solve: {r['problems']} problems",
-        f"  per solve   p50 {r['p50_ms']:.3f} ms   p95 {r['p95_ms']:.3f} ms   max {r['max_ms']:.3f} ms",
+        f"  per solve   p50 {r['p50_ms']:.3f} ms   p95 {r['p95_ms']:.3f} ms   "
+        f"max {r['max_ms']:.3f} ms   (wall)",
+        f"              p50 {r['cpu_p50_ms']:.3f} ms   p95 {r['cpu_p95_ms']:.3f} ms   "
+        "(CPU time of the solving thread)",
         f"  iterations  mean {r['mean_iterations']:.1f}   converged {r['converged_fraction']:.3f}   "
         f"violations {r['violations']}   statuses {r['statuses']}",
     ]
@@ -194,5 +215,14 @@ def format_report(r: dict[str, object]) -> str:
 
 
 def main_json(r: dict[str, object]) -> str:
-    keys = ("p50_ms", "p95_ms", "max_ms", "mean_iterations", "converged_fraction", "violations")
+    keys = (
+        "p50_ms",
+        "p95_ms",
+        "max_ms",
+        "mean_iterations",
+        "converged_fraction",
+        "violations",
+        "cpu_p50_ms",
+        "cpu_p95_ms",
+    )
     return json.dumps({k: r[k] for k in keys} | {"problems": r["problems"], "statuses": r["statuses"]})

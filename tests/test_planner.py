@@ -43,7 +43,10 @@ def independent_check(pl: Plan, state: DroneState, neighbours, world, params: Pl
     if np.linalg.norm(v[1:], axis=1).max() > params.v_max + params.tol_speed:
         bad.append("speed")
     f = np.linalg.norm(a[1:] + [0, 0, params.gravity], axis=1)
-    if f.max() > params.f_max_g * params.gravity + params.tol_thrust or f.min() < params.f_min_g * params.gravity - params.tol_thrust:
+    if (
+        f.max() > params.f_max_g * params.gravity + params.tol_thrust
+        or f.min() < params.f_min_g * params.gravity - params.tol_thrust
+    ):
         bad.append("thrust")
     for nb in neighbours:
         xi = nb.trajectory.position(t)
@@ -129,8 +132,12 @@ def test_braking_plan_comes_to_rest():
 def fly(world, starts, goals, params=P, t_max=30.0):
     """Synchronous swarm loop (plans shared from the previous tick) with the simulator's strict checks."""
     ids = [f"d{i}" for i in range(len(starts))]
-    sim = Simulator(world, [DroneSpec(i, s, g) for i, s, g in zip(ids, starts, goals, strict=True)],
-                    dt=params.replan_period_s, time_limit_s=t_max)
+    sim = Simulator(
+        world,
+        [DroneSpec(i, s, g) for i, s, g in zip(ids, starts, goals, strict=True)],
+        dt=params.replan_period_s,
+        time_limit_s=t_max,
+    )
     cores = {i: AgentCore(i, world, params) for i in ids}
     for i, g in zip(ids, goals, strict=True):
         cores[i].set_goal(g)
@@ -203,8 +210,16 @@ def test_duplicate_neighbour_ids_are_rejected():
         plan(DroneState(0.0, [0, 0, 1]), Guidance.free_space([1, 0, 1]), [nb, nb], empty_world(), P)
 
 
-@pytest.mark.parametrize("field,value", [("horizon_s", 0.0), ("num_samples", 1), ("v_max", -1.0),
-                                         ("replan_period_s", float("nan")), ("goal_samples", 100)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("horizon_s", 0.0),
+        ("num_samples", 1),
+        ("v_max", -1.0),
+        ("replan_period_s", float("nan")),
+        ("goal_samples", 100),
+    ],
+)
 def test_bad_parameters_are_rejected(field, value):
     with pytest.raises(PlannerInputError, match=field):
         dataclasses.replace(P, **{field: value})
