@@ -42,6 +42,7 @@ FAMILIES: tuple[str, ...] = (
     "coordinator.cli_bench",  # bench solve (bench swarm later)
     "coordinator.cli_agent",  # agent (one drone's process)
     "coordinator.cli_sim",  # sim (the simulator process alone)
+    "coordinator.cli_bridge",  # bridge crazyflie|mavlink (a hardware bridge in place of the sim)
 )
 
 log = logging.getLogger("swarmx")

@@ -155,6 +155,14 @@ class RunOptions:
     quiet: bool = False
     log_level: str = "INFO"
     time_limit_s: float | None = None  # override of the scenario's time limit
+    backend: str = "sim"  # sim | crazyflie | mavlink: what serves the states (`deploy.bridge` for hardware)
+    fleet: str | None = None  # fleet file of a hardware backend (`deploy.fleet`)
+    require_all: bool = False  # hardware: refuse to fly unless every drone comes up
+
+    @property
+    def backend_role(self) -> str:
+        """The role of the process behind the topics: the sim, or a hardware bridge in its place."""
+        return Role.SIM.value if self.backend == "sim" else Role.BRIDGE.value
 
 
 @dataclass
@@ -330,7 +338,7 @@ class Supervisor:
                 )
                 if not clean:
                     self._report_death(c)
-            if c.role == Role.SIM:
+            if c.role in (Role.SIM, Role.BRIDGE):
                 sim_exit = c
         return sim_exit
 
@@ -471,6 +479,24 @@ class Supervisor:
             args += ["--plan-log", str(self.run_dir / "plans.npz")]
         return args
 
+    def _bridge_args(self, endpoint: str) -> list[str]:
+        """``deploy.bridge BACKEND SCENARIO --fleet ...``: the hardware bridge in place of the sim."""
+        args = [
+            "deploy.bridge", self.opts.backend, self.opts.scenario, "--fleet", str(self.opts.fleet),
+            "--swarm", self.opts.swarm, "--mode", str(self.opts.mode), "--out", str(self.results_path),
+            "--traj-log", str(self.run_dir / "traj.npz"), "--zenoh-mode", "client", "--connect", endpoint,
+            "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level,
+        ]
+        if self.opts.drones is not None:
+            args += ["--drones", str(self.opts.drones)]
+        if self.opts.seed is not None:
+            args += ["--seed", str(self.opts.seed)]
+        if self.opts.time_limit_s is not None:
+            args += ["--time-limit", str(self.opts.time_limit_s)]
+        if self.opts.require_all:
+            args += ["--require-all"]
+        return args
+
     def run(self) -> dict[str, Any]:
         """Run the swarm; returns the results dict (with a ``supervisor`` section). Raises RunError."""
         if not self._cleanup_registered:
@@ -525,7 +551,10 @@ class Supervisor:
         ]
         self._rx = [event_rx, clock_rx]
         try:
-            self._spawn(SIM_ID, Role.SIM, self._sim_args(endpoint))
+            if self.opts.backend == "sim":
+                self._spawn(SIM_ID, Role.SIM, self._sim_args(endpoint))
+            else:
+                self._spawn(SIM_ID, Role.BRIDGE, self._bridge_args(endpoint))
             for d in ids:
                 self._spawn(d, Role.AGENT, self._agent_args(d, endpoint, world_file, planner_file))
             if self.opts.rrd or self.opts.viewer:
@@ -603,7 +632,7 @@ class Supervisor:
         ]
 
     def _wait_alive(self, presence: LivelinessWatcher, ids: Sequence[str], t0: float) -> None:
-        want = {(Role.AGENT.value, d) for d in ids} | {(Role.SIM.value, SIM_ID)}
+        want = {(Role.AGENT.value, d) for d in ids} | {(self.opts.backend_role, SIM_ID)}
         if self.opts.rrd or self.opts.viewer:
             want.add((RECORDER_ROLE, RECORDER_ID))
         deadline = t0 + self.opts.alive_timeout_s
@@ -900,7 +929,21 @@ def options_from_args(ns: argparse.Namespace) -> RunOptions:
         quiet=bool(get("quiet", False)),
         log_level=get("log_level") or "INFO",
         time_limit_s=get("time_limit"),
+        **_backend_options(get("backend") or "sim", get("fleet"), bool(get("require_all", False))),
     )
+
+
+def _backend_options(backend: str, fleet: str | None, require_all: bool) -> dict[str, Any]:
+    """--backend / --fleet / --require-all, checked (ValueError, one line)."""
+    if backend not in ("sim", "crazyflie", "mavlink"):
+        raise ValueError(f"--backend must be sim|crazyflie|mavlink (got {backend!r})")
+    if backend != "sim" and not fleet:
+        raise ValueError(f"--backend {backend} needs --fleet FLEET.yaml (drone id -> radio URI / MAVLink url)"
+                         )
+    if fleet and not Path(fleet).is_file():
+        raise ValueError(f"fleet file not found: {fleet}")
+    return {"backend": backend, "fleet": str(Path(fleet).resolve()) if fleet else None,
+            "require_all": require_all}
 
 
 def _check_rrd(rrd: str | None, viewer: bool) -> str | None:

@@ -64,6 +64,13 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
         help="a neighbour plan older than this (sim s) is held in place (default 0.5)",
     )
     g.add_argument("--lead-s", type=float, default=None, help="realtime: planning lead (default 1 period)")
+    hw = parser.add_argument_group("hardware backend (deploy/; pip install 'swarmx[hw]')")
+    hw.add_argument("--backend", choices=("sim", "crazyflie", "mavlink"), default="sim",
+                    help="what serves the swarm's states: the simulator, or a hardware bridge in its place")
+    hw.add_argument("--fleet", default=None, metavar="FLEET.yaml",
+                    help="hardware: drone id -> radio URI / MAVLink URL (see deploy/README.md)")
+    hw.add_argument("--require-all", action="store_true",
+                    help="hardware: refuse to fly unless every drone connects and reaches its start pose")
     v = parser.add_argument_group("visualisation (optional extra: pip install 'swarmx[viz]')")
     v.add_argument("--rrd", default=None, metavar="FILE", help="record the run for rerun into FILE (.rrd)")
     v.add_argument("--viewer", action="store_true", help="show the run live in the rerun viewer")
