@@ -22,9 +22,11 @@ whose tick-(k-1) plans the sim accepted (``ClockMsg.accepted``, scenario order).
 That makes the result independent of the order plans of different publishers arrive in.
 
 Neighbours the sim did not accept (deadline missed) or whose liveliness is gone are held in place: a
-trajectory that stays where their last known plan puts them at t_k (for a dead drone: where the sim's
-``agent_lost`` event says it stopped). Each transition is announced once with an event ``neighbour_stale`` /
-``neighbour_lost`` (and ``neighbour_back`` when fresh plans resume).
+trajectory that stays where their last known plan puts them at t_k -- for a dead drone exactly where the sim's
+``agent_lost`` event says it stopped: a tick that knows a neighbour died waits for that event (bounded by
+``plan_wait_s``), since holding it where its last plan puts it at t_k, one tick after the sim stopped it, was
+measured to cost a (slight) ellipsoid violation against the dead drone. Each transition is announced once
+with an event ``neighbour_stale`` / ``neighbour_lost`` (and ``neighbour_back`` when fresh plans resume).
 
 Lockstep with injected faults (``--latency-ms/--jitter-ms/--loss/--duplicate/--reorder``, ``--link-fault``):
 faults live in *sim time*, so a run is still a deterministic function of (scenario, fault seed). A plan
@@ -517,6 +519,9 @@ class Agent:
                 return False
             if step not in self.goals:
                 return False
+            nbs = self.neighbours.values()
+            if any(i.lost and i.hold_at is None and i.before(k) is not None for i in nbs):
+                return False  # a neighbour died: wait for the sim's agent_lost (where it keeps the drone)
             if self.fault_injector is not None:  # arrived (whatever the injector does with it), not delivered
                 return all(self.neighbours.get(j, _NeighbourInfo()).arrived >= k - 1 for j in accepted)
             return all(k - 1 in self.neighbours.get(j, _NeighbourInfo()).plans for j in accepted)
@@ -586,12 +591,12 @@ class Agent:
         fresh = set()
         for j in accepted:
             info = self.neighbours.get(j)
-            msg = None if info is None else info.plans.get(k - 1)
+            msg = None if info is None or info.lost else info.plans.get(k - 1)
             if msg is None:
                 continue
             fresh.add(j)
-            if info is not None and (info.stale or info.lost):
-                info.stale = info.lost = False
+            if info is not None and info.stale:
+                info.stale = False
                 self.event(EventKindAgent.NEIGHBOUR_BACK, t=t, id=j)
             out.append(neighbour_cls(j, trajectory_cls(msg.coeffs, msg.t0, msg.horizon)))
         for j in sorted(self.neighbours):
@@ -601,17 +606,8 @@ class Agent:
             last = info.before(k)  # plans of tick >= k are from this tick or later: not seen yet
             if last is None:
                 continue  # it never planned before this tick (e.g. at tick 0)
-            traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
-            p = traj.position(min(t, last.t0 + last.horizon))[0]
-            if info.lost and not info.stale:
-                info.stale = True
-                log.warning("tick %d: neighbour %s lost; held at %s", k, j, np.round(p, 3).tolist())
-                self.event(EventKindAgent.NEIGHBOUR_LOST, t=t, id=j, position=p.tolist())
-            elif not info.lost and not info.stale:
-                info.stale = True
-                log.warning("tick %d: neighbour %s stale (last plan tick %s); held in place", k, j, last.tick)
-                self.event(EventKindAgent.NEIGHBOUR_STALE, t=t, id=j, last_tick=last.tick)
-            out.append(neighbour_cls(j, held_trajectory(p, t, self.params.horizon_s, self.params.degree)))
+            why = "lost" if info.lost else f"not accepted (last plan tick {last.tick})"
+            out.append(neighbour_cls(j, self._hold(j, info, last, t, t, why, trajectory_cls)))
         return out
 
     def _hold(
@@ -772,8 +768,10 @@ class Agent:
             if last is None:
                 continue
             age = sim_now - last.t0
-            if info.lost:
+            if info.lost and info.hold_at is not None:  # where the sim keeps the dead drone
                 traj = self._hold(j, info, last, sim_now, t_apply, "lost", Trajectory)
+            elif info.lost:  # until the sim notices the death too, it flies the drone's last plan
+                traj = Trajectory(last.coeffs, last.t0, last.horizon)
             else:
                 if age > self.opts.stale_after_s:
                     self._stale(j, info, sim_now, last, f"age {age:.3f} s")

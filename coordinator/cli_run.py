@@ -35,9 +35,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "demo",
         help=f"fly the built-in {DEMO_SCENARIO} scenario (12 drones) headless and print a summary",
         description=f"Fly the built-in '{DEMO_SCENARIO}' scenario: 12 drones exchange positions across the "
-        "shelf rows of the built-in bookstore. In-process, lockstep, headless; prints a summary.",
+        "shelf rows of the built-in bookstore. One process per drone plus the simulator over zenoh on "
+        "loopback (the multi-process runtime), lockstep, headless; prints a summary.",
     )
     _output_flags(demo)
+    demo.add_argument(
+        "--inprocess", action="store_true", help="plan every drone in this process instead (reference loop)"
+    )
+    demo.add_argument("--run-dir", default=None, help="run folder (default: a new temporary folder)")
+    demo.add_argument("--rrd", default=None, metavar="FILE", help="record the run for rerun (needs [viz])")
     add_common(demo)
     demo.set_defaults(func=cmd_demo)
 
@@ -108,9 +114,24 @@ def _positive_float(text: str) -> float:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from sim.scenario import load_scenario
+    """The demo: the multi-process runtime (sim + 12 agent processes), lockstep; ``--inprocess`` for the
+    single-process reference loop."""
+    if args.inprocess:
+        from sim.scenario import load_scenario
 
-    return _fly(load_scenario(DEMO_SCENARIO), args)
+        return _fly(load_scenario(DEMO_SCENARIO), args)
+    import tempfile
+
+    ns = argparse.Namespace(
+        scenario=DEMO_SCENARIO,
+        mode="lockstep",
+        out=args.out,
+        quiet=args.quiet,
+        rrd=args.rrd,
+        run_dir=args.run_dir or tempfile.mkdtemp(prefix="swarmx-demo-"),
+        log_level="WARNING",
+    )
+    return _run_multiprocess(ns)
 
 
 def cmd_run(args: argparse.Namespace) -> int:

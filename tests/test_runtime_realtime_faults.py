@@ -144,7 +144,8 @@ def test_room_10_drones_under_faults(tmp_path: Path, mode: str) -> None:
 
 
 def test_link_fault_only_on_one_link(tmp_path: Path) -> None:
-    r = run(ring(tmp_path / "ring4.yaml"), tmp_path / "run", "--link-fault", "d1>d2:loss=1.0")
+    # d2's plans reach d1 600 ms late (older than the 0.5 s staleness bound: held in place), 20 % lost
+    r = run(ring(tmp_path / "ring4.yaml"), tmp_path / "run", "--link-fault", "d1>d2:latency_ms=600,loss=0.2")
     no_collisions(r)
     procs = r["faults_detail"]["by_process"]
     assert procs["d1"]["dropped"] > 0 and procs["d1"]["neighbour_stale"] >= 1
