@@ -81,6 +81,7 @@ import signal
 import sys
 import threading
 import time
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -253,6 +254,7 @@ class _NeighbourInfo:
     latest: PlanMsg | None = None  # the newest delivered plan (realtime)
     arrived: int = -1  # the newest tick physically received (before fault injection)
     hold_at: np.ndarray | None = None  # where the sim keeps it after its death (its agent_lost event)
+    lost_announced: bool = False  # the neighbour_lost event went out
 
     def before(self, k: int) -> PlanMsg | None:
         """The newest plan of a tick before ``k``."""
@@ -278,7 +280,10 @@ class Agent:
         self.fault_injector: FaultInjector[Received[PlanMsg]] | None = None
         per_link = dict(opts.link_faults)
         if not opts.faults.is_zero or any(not f.is_zero for f in per_link.values()):
-            self.fault_injector = FaultInjector(opts.faults, per_link=per_link, seed=opts.fault_seed)
+            # One seed per receiver (deterministic across processes, unlike hash()): each agent draws its own
+            # losses and delays on a link, as separate radios would, instead of all losing the same plans.
+            seed = zlib.crc32(f"{opts.fault_seed}/{self.id}".encode())
+            self.fault_injector = FaultInjector(opts.faults, per_link=per_link, seed=seed)
         lockstep = opts.mode is ClockMode.LOCKSTEP
         sim_only = (SIM_SOURCE,)
         self.clock_rx: Receiver[ClockMsg] = Receiver(
@@ -451,11 +456,10 @@ class Agent:
     # ---------------------------------------------------------------- set-up
     def prepare(self, world_source: WorldSource) -> int:
         """Load world and parameters, wait for the first goal, preflight it. Returns an exit status."""
-        from agent.core import AgentCore
-        from agent.errors import GuidanceError
-
         # The goal first: the planner stack is loaded only once there is something to fly to, so a swarm
-        # starting together is alive (light imports, connected) before any process does heavy work.
+        # starting together is alive (light imports, connected) before any process does heavy work. (The
+        # supervisor publishes goals once every process is alive: importing scipy here, before the wait,
+        # costs ~0.25 s CPU per agent while the rest of the swarm is still starting.)
         if not self._wait_until(lambda: 0 in self.goals, self.opts.goal_wait_s):
             if self.stop or self.done:
                 return EXIT_OK
@@ -463,6 +467,9 @@ class Agent:
             self.event(EventKindAgent.FAULT, reason="no_goal")
             return EXIT_CANNOT_FLY
         t0 = time.perf_counter()
+        from agent.core import AgentCore
+        from agent.errors import GuidanceError
+
         world, params = world_source()
         self.params = params
         self.core = AgentCore(self.id, world, params)
@@ -624,8 +631,8 @@ class Agent:
         assert self.params is not None
         traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
         p = info.hold_at if info.hold_at is not None else traj.position(min(t, last.t0 + last.horizon))[0]
-        if info.lost and not info.stale:
-            info.stale = True
+        if info.lost and not info.lost_announced:
+            info.stale = info.lost_announced = True
             self.count("neighbour_lost")
             log.warning("t=%.3f: neighbour %s lost; held at %s", t, j, np.round(p, 3).tolist())
             self.event(EventKindAgent.NEIGHBOUR_LOST, t=t, id=j, position=[float(x) for x in p])
