@@ -128,30 +128,50 @@ class BridgeOptions:
 
 @dataclass
 class PlanSlot:
-    """The newest plan of one drone (written on zenoh's thread, read by the drone's worker)."""
+    """The recent plans of one drone (written on zenoh's thread, read by the drone's worker).
+
+    Plans are *spliced by their t0*, as the sim does: a realtime plan starts a little in the future (where the
+    agent predicts the drone will be), and before its t0 a trajectory evaluates to its start point at rest --
+    flying that would brake the drone at every replan. So the plan flown at time t is the newest one with
+    ``t0 <= t`` (the oldest kept one if none has started yet)."""
 
     lock: threading.Lock = field(default_factory=threading.Lock)
-    traj: Trajectory | None = None
-    rx_mono: float = 0.0
+    plans: list[Trajectory] = field(default_factory=list)  # ascending t0, at most KEEP
+    rx_mono: float = 0.0  # when the newest plan arrived
     tick: int | None = None
     count: int = 0
     solve_ms: list[float] = field(default_factory=list)
     infeasible: int = 0
+    KEEP = 8
 
     def put(self, msg: PlanMsg, rx_mono: float) -> None:
         traj = Trajectory(msg.coeffs, msg.t0, msg.horizon)
         with self.lock:
-            if self.traj is not None and msg.t0 < self.traj.t0:
-                return  # an older plan overtaken by a newer one
-            self.traj, self.rx_mono, self.tick = traj, rx_mono, msg.tick
+            if self.plans and msg.t0 <= self.plans[-1].t0:
+                if msg.t0 < self.plans[-1].t0:
+                    return  # an older plan overtaken by a newer one
+                self.plans[-1] = traj  # same t0: the newer message replaces it
+            else:
+                self.plans.append(traj)
+                del self.plans[: -self.KEEP]
+            self.rx_mono, self.tick = rx_mono, msg.tick
             self.count += 1
             self.solve_ms.append(float(msg.solve_ms))
             if msg.status == "infeasible":
                 self.infeasible += 1
 
     def get(self) -> tuple[Trajectory | None, float, int | None]:
+        """The newest plan, when it arrived, its tick."""
         with self.lock:
-            return self.traj, self.rx_mono, self.tick
+            return (self.plans[-1] if self.plans else None), self.rx_mono, self.tick
+
+    def at(self, t: float) -> Trajectory | None:
+        """The plan to fly at time ``t``: the newest with t0 <= t (else the oldest kept)."""
+        with self.lock:
+            for traj in reversed(self.plans):
+                if traj.t0 <= t + 1e-9:
+                    return traj
+            return self.plans[0] if self.plans else None
 
 
 class DroneWorker(threading.Thread):
@@ -330,7 +350,8 @@ class DroneWorker(threading.Thread):
                 self.phase = Phase.FLY
             if traj is None:  # no plan yet (within the first-plan grace): hover at the start pose
                 return Setpoint.hold(self.start_pose)
-            s = traj.state(b.mission_time(now))
+            t = b.mission_time(now)
+            s = (self.slot.at(t) or traj).state(t)
             return Setpoint(s.p, s.v, s.a)
 
         self._stream(make, self.land_flag.is_set)
