@@ -23,15 +23,15 @@ segment is then at least r from every occupied point, so each grid step is itsel
 
 from __future__ import annotations
 
+import ctypes
 import math
+import sys
 from dataclasses import dataclass
 from itertools import product
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import dijkstra
 
 from agent.errors import GuidanceError
 from agent.params import PlannerParams
@@ -46,6 +46,9 @@ RASTER_CHUNK = 1 << 15  # points per world.distance call when rasterising a Worl
 ENTRY_SEARCH_M = 0.5  # how far around the drone to look for a free, visible voxel to join the field
 DEGENERATE_M = 1e-9  # positions closer than this are the same point
 VISIBILITY_TOL = 1e-6  # clearance may fall this short of a segment's length (as in agent.world.segment_free)
+NO_PREDECESSOR = -9999  # predecessor of the super-source and of unreachable nodes (scipy's convention)
+BAND_SHRINK = 1e-9  # Dijkstra bands are this much (relative) narrower than the shortest step: float-safe
+INT32_MAX = np.iinfo(np.int32).max
 
 # The 26 neighbour offsets, and how many axes each one moves along (1: face, 2: edge, 3: corner diagonal).
 OFFSETS = np.array([o for o in product((-1, 0, 1), repeat=3) if any(o)], dtype=np.int64)
@@ -65,7 +68,7 @@ class GridSpec:
     resolution: float
     shape: tuple[int, int, int]
 
-    def centres(self, flat: NDArray[np.int64]) -> Array:
+    def centres(self, flat: NDArray[np.integer[Any]]) -> Array:
         """(N, 3) centres of voxels given by flat (C-order) indices."""
         ijk = np.stack(np.unravel_index(flat, self.shape), axis=1)
         return self.origin + (ijk + 0.5) * self.resolution
@@ -90,6 +93,25 @@ class FreeGrid:
     spec: GridSpec
     free: dict[int, BoolGrid]
     sub_cube: bool
+
+
+class _Graph(NamedTuple):
+    """The implicit guidance graph (`Guide._build_graph`); only alive while the field is built."""
+
+    steps: NDArray[np.uint32]  # (n,) bit j set: the step along OFFSETS[j] is allowed from node i
+    strides: NDArray[np.int64]  # (26,) flat-index offset of each step
+    lengths: Array  # (26,) step lengths (m)
+    goal_nodes: NDArray[np.int32]  # nodes linked straight to the goal (the super-source's edges) ...
+    goal_costs: Array  # ... and their straight-line lengths
+
+
+def release_freed_memory() -> None:
+    """Give freed heap back to the OS (glibc ``malloc_trim``); best effort, a no-op elsewhere."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
+        except (OSError, AttributeError):
+            pass
 
 
 def _free_grid(world: World, radius: float, resolution: float | None) -> FreeGrid:
@@ -190,6 +212,8 @@ class Guide:
         free = _free_grid(world, self.radius, resolution)
         self.grid = free.spec
         self._build_field(self._build_graph(free))
+        del free
+        release_freed_memory()  # the build's scratch arrays: keep only the field (dist, pred, node tables)
 
     # ------------------------------------------------------------------ construction
 
@@ -214,8 +238,12 @@ class Guide:
                 f"it needs the clearance radius {self.radius:.3f} m"
             )
 
-    def _build_graph(self, free: FreeGrid) -> sp.csr_matrix:
-        """Nodes = safe voxels inside the shrunk bounds; CSR edges for the 26 neighbour steps (module doc)."""
+    def _build_graph(self, free: FreeGrid) -> _Graph:
+        """Nodes = safe voxels inside the shrunk bounds; their allowed 26-neighbour steps as bits (doc above).
+
+        The graph is implicit: node i's neighbour along OFFSETS[j] is the node of voxel `nodes[i] + stride_j`,
+        allowed when bit j of `steps[i]` is set. 4 bytes per node instead of an explicit edge list.
+        """
         spec, res, r = self.grid, self.grid.resolution, self.radius
         lo, hi = (np.asarray(b, dtype=np.float64) for b in self.world.bounds)
         inside = [
@@ -225,7 +253,9 @@ class Guide:
         in_box = inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
         free_by_axes = {m: in_box & f for m, f in free.free.items()}
         node_mask = free_by_axes[1]
-        nodes = np.flatnonzero(node_mask)
+        nodes: NDArray[np.integer[Any]] = np.flatnonzero(node_mask).astype(
+            np.int32 if node_mask.size < INT32_MAX else np.int64
+        )
         n = nodes.size
         if n == 0:
             raise GuidanceError(
@@ -233,20 +263,12 @@ class Guide:
             )
         node_id = np.full(spec.shape, -1, dtype=np.int32)
         node_id.reshape(-1)[nodes] = np.arange(n, dtype=np.int32)
-
-        # CSR with a fixed 26 slots per node (row-major, so no scatter or compaction is needed): slot j holds
-        # the neighbour along OFFSETS[j], or a self-loop of infinite length when that step is not allowed.
-        # Memory: 12 bytes per slot (float64 length + int32 index), i.e. ~310 bytes per free voxel.
+        self._nodes: NDArray[np.integer[Any]] = nodes
+        self._node_id = node_id
+        self._source = n  # the goal super-source
         goal_nodes, goal_costs = self._goal_links(node_mask, node_id)
-        n_slots = len(OFFSETS) * n
-        indices = np.empty(n_slots + goal_nodes.size, dtype=np.int32)
-        data = np.empty(n_slots + goal_nodes.size, dtype=np.float64)
-        slot_index = indices[:n_slots].reshape(n, len(OFFSETS))
-        slot_length = data[:n_slots].reshape(n, len(OFFSETS))
-        strides = OFFSETS @ np.array([spec.shape[1] * spec.shape[2], spec.shape[2], 1], dtype=np.int64)
-        steps = res * np.sqrt(OFFSET_AXES.astype(np.float64))
-        own = np.arange(n, dtype=np.int32)
-        flat_id = node_id.reshape(-1)
+
+        steps = np.zeros(n, dtype=np.uint32)
         ok = np.zeros(spec.shape, dtype=bool)
         for j, (off, m) in enumerate(zip(OFFSETS, OFFSET_AXES, strict=True)):
             s, d = _shift_slices(off, spec.shape)
@@ -259,21 +281,9 @@ class Guide:
                         ok[s] &= mask[
                             tuple(slice(a.start + o, a.stop + o) for a, o in zip(s, sub, strict=True))
                         ]
-            ok_nodes = ok.reshape(-1)[nodes]
-            slot_index[:, j] = np.where(ok_nodes, flat_id[np.where(ok_nodes, nodes + strides[j], nodes)], own)
-            slot_length[:, j] = np.where(ok_nodes, steps[j], np.inf)
-        indices[n_slots:] = goal_nodes
-        data[n_slots:] = goal_costs
-        indptr = np.empty(n + 2, dtype=np.int64)
-        indptr[: n + 1] = np.arange(n + 1, dtype=np.int64) * len(OFFSETS)
-        indptr[n + 1] = n_slots + goal_nodes.size
-        index_type = np.int32 if indptr[-1] < np.iinfo(np.int32).max else np.int64
-        graph = sp.csr_matrix((data, indices, indptr.astype(index_type)), shape=(n + 1, n + 1))
-        self._nodes = nodes
-        self._node_id = node_id
-        self._centres = spec.centres(nodes)
-        self._source = n  # the goal super-source
-        return graph
+            steps |= ok.reshape(-1)[nodes].astype(np.uint32) << np.uint32(j)
+        strides = OFFSETS @ np.array([spec.shape[1] * spec.shape[2], spec.shape[2], 1], dtype=np.int64)
+        return _Graph(steps, strides, res * np.sqrt(OFFSET_AXES.astype(np.float64)), goal_nodes, goal_costs)
 
     def _goal_links(self, node_mask: BoolGrid, node_id: NDArray[np.int32]) -> tuple[NDArray[np.int32], Array]:
         """Nodes near the goal that see it (swept free), with their straight-line cost to the goal."""
@@ -302,16 +312,75 @@ class Guide:
         local = np.argwhere(sub) + lo
         return np.asarray(np.ravel_multi_index(tuple(local.T), spec.shape), dtype=np.int64)
 
-    def _build_field(self, graph: sp.csr_matrix) -> None:
-        """Geodesic distance to the goal for every node (Dijkstra from the goal super-source)."""
-        dist, pred = dijkstra(graph, directed=True, indices=self._source, return_predecessors=True)
+    def _build_field(self, graph: _Graph) -> None:
+        """Geodesic distance to the goal for every node: Dijkstra from the goal super-source.
+
+        Label-setting in bands (Dinitz): with every grid step at least `w_min` long, every open node whose
+        tentative distance is below D + w_min (D: the smallest open one) is final, so a whole band is settled
+        and relaxed at once, vectorised. Result: exactly the distances (float sums in the same order) of a
+        heap-based Dijkstra on the same graph, and the predecessor it keeps -- the first candidate settled
+        reaching a node's final distance, i.e. the one of smallest distance; among exact ties of that too, the
+        largest node index (what `scipy.sparse.csgraph.dijkstra`'s heap picked on the maps tested).
+        """
+        n, src = self._nodes.size, self._source
+        node_flat = self._nodes
+        node_id_flat = self._node_id.reshape(-1)
+        dist = np.full(n + 1, np.inf)
+        dist[src] = 0.0
+        pred = np.full(n + 1, NO_PREDECESSOR, dtype=np.int32)
+        dist[graph.goal_nodes] = graph.goal_costs  # the super-source's edges: settled first
+        pred[graph.goal_nodes] = src
+        settled = np.zeros(n + 1, dtype=bool)
+        settled[src] = True
+        in_open = np.zeros(n + 1, dtype=bool)
+        open_ids = np.unique(graph.goal_nodes).astype(np.intp)
+        in_open[open_ids] = True
+        best_from = np.full(n + 1, np.inf)  # scratch: smallest settled distance among a band's candidates
+        slot = np.zeros(n + 1, dtype=np.int32)  # scratch for de-duplicating newly opened nodes
+        band_width = float(graph.lengths.min()) * (1.0 - BAND_SHRINK)
+        bit = np.uint32(1) << np.arange(len(OFFSETS), dtype=np.uint32)
+        while open_ids.size:
+            d_open = dist[open_ids]
+            in_band = d_open < d_open.min() + band_width
+            band = open_ids[in_band]
+            open_ids = open_ids[~in_band]
+            settled[band] = True
+            i, j = np.nonzero(graph.steps[band, None] & bit)  # allowed steps out of the band
+            s = band[i]
+            t = node_id_flat[node_flat[s] + graph.strides[j]].astype(np.int64)
+            cand = dist[s] + graph.lengths[j]
+            keep = ~settled[t]
+            keep &= cand < dist[t]  # (a tie with an earlier band keeps the earlier, smaller-distance one)
+            s, t, cand = s[keep], t[keep], cand[keep]
+            if t.size == 0:
+                continue
+            np.minimum.at(dist, t, cand)
+            win = cand == dist[t]
+            s, t = s[win], t[win]
+            d_from = dist[s]
+            best_from[t] = np.inf
+            np.minimum.at(best_from, t, d_from)
+            win = d_from == best_from[t]
+            s, t = s[win], t[win]
+            pred[t] = NO_PREDECESSOR
+            np.maximum.at(pred, t, s.astype(np.int32))
+            fresh = t[~in_open[t]]
+            in_open[fresh] = True
+            slot[fresh] = np.arange(fresh.size, dtype=np.int32)  # de-duplicate without sorting:
+            fresh = fresh[slot[fresh] == np.arange(fresh.size, dtype=np.int32)]  # keep one of each
+            open_ids = np.concatenate([open_ids, fresh])
         self._dist = dist  # (n + 1,) metres to the goal along the grid; inf where unreachable
         self._pred = pred  # next node towards the goal; the super-source for nodes linked to the goal
-        self._pred_list: list[int] = pred.tolist()
-        self._dist_list: list[float] = dist.tolist()
-        reachable = np.isfinite(dist[: self._source])
+        reachable = np.isfinite(dist[:src])
         self._reachable_grid = np.zeros(self.grid.shape, dtype=bool)
         self._reachable_grid.reshape(-1)[self._nodes[reachable]] = True
+
+    def _centres(self, ids: NDArray[np.integer[Any]] | list[int]) -> Array:
+        """(K, 3) voxel centres of nodes `ids` (computed on demand: the same floats as a stored table)."""
+        return self.grid.centres(self._nodes[ids])
+
+    def _centre(self, node: int) -> Array:
+        return self._centres([node])[0]
 
     # ------------------------------------------------------------------ the field
 
@@ -328,7 +397,7 @@ class Guide:
         node, _, _ = self._join(q, self._is_clear(q))
         if node is None:
             return math.inf
-        return float(np.linalg.norm(self._centres[node] - q) + self._dist_list[node])
+        return float(np.linalg.norm(self._centre(node) - q) + self._dist[node])
 
     def _is_clear(self, p: Array) -> bool:
         """Whether p is at least the clearance radius from occupied space (a segment from p can be free)."""
@@ -365,7 +434,7 @@ class Guide:
         reach = max(1, int(math.ceil(ENTRY_SEARCH_M / self.grid.resolution)))
         for i, w in enumerate(sorted({1, reach})):
             ids = self._node_id.reshape(-1)[self._window(p, w, self._reachable_grid)]
-            c = self._centres[ids]
+            c = self._centres(ids)
             vis = self._visible(p, np.vstack([extra, c]) if i == 0 else c, clear)
             if i == 0:
                 extra_vis, vis = vis[: extra.shape[0]], vis[extra.shape[0] :]
@@ -378,28 +447,28 @@ class Guide:
         reachable = np.flatnonzero(np.isfinite(self._dist[: self._source]))
         if reachable.size == 0:
             return None, False, extra_vis
-        delta = self._centres[reachable] - p
+        delta = self._centres(reachable) - p
         return int(reachable[np.argmin(np.einsum("ij,ij->i", delta, delta))]), False, extra_vis
 
     def _chain(self, node: int, max_length: float) -> tuple[Array, Array]:
         """Points and path lengths from `node` down the field for up to `max_length` m (goal included)."""
-        pred, dist, src = self._pred_list, self._dist_list, self._source
-        start = dist[node]
+        pred, dist, src = self._pred, self._dist, self._source
+        start = float(dist[node])
         ids = [node]
         cur = node
         while True:
-            nxt = pred[cur]
+            nxt = int(pred[cur])
             if nxt == src or nxt < 0:
                 break
-            if start - dist[nxt] > max_length:
+            if start - float(dist[nxt]) > max_length:
                 break
             ids.append(nxt)
             cur = nxt
-        pts = self._centres[ids]
-        lengths = start - self._dist[ids]
+        pts = self._centres(ids)
+        lengths = start - dist[ids]
         if (
-            pred[cur] == src
-            and start - dist[cur] + float(np.linalg.norm(self._centres[cur] - self.goal)) <= max_length
+            int(pred[cur]) == src
+            and start - float(dist[cur]) + float(np.linalg.norm(self._centre(cur) - self.goal)) <= max_length
         ):
             pts = np.vstack([pts, self.goal])
             lengths = np.append(lengths, start)
@@ -470,7 +539,7 @@ class Guide:
         if node is None:
             raise GuidanceError(f"no path from {np.round(q, 3).tolist()} to the goal")
         pts, lengths = self._chain(node, 2.0 * self.lookahead_m)
-        lengths = lengths + float(np.linalg.norm(self._centres[node] - q))  # path length from p
+        lengths = lengths + float(np.linalg.norm(self._centre(node) - q))  # path length from p
 
         # Attractor p_r: the goal if p sees it, else the last path point within the lookahead that p sees.
         # One ray cast from p for the goal and the path points, unless the goal is beyond the lookahead: a ray

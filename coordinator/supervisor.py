@@ -98,7 +98,14 @@ CHILD_ENV = {
     # glibc otherwise raises its mmap threshold after the first big free and keeps freed planner set-up
     # buffers (guidance graph) resident: ~13 MB RSS per agent in the bookstore.
     "MALLOC_MMAP_THRESHOLD_": "65536",
+    # At most two malloc arenas (main thread + zenoh's callback threads) instead of 8 per core: less heap
+    # fragmentation in a process that plans on one thread.
+    "MALLOC_ARENA_MAX": "2",
 }
+# Dropped from the child environment: with PYTHONDONTWRITEBYTECODE every child re-compiles every swarmx
+# module at start-up (~0.05 s CPU before "alive", x 50 agents on 2 cores). Children write and reuse the
+# bytecode cache (``__pycache__/``, ignored by git; validated against the source, so edits are picked up).
+CHILD_ENV_DROP = ("PYTHONDONTWRITEBYTECODE",)
 RECORDER_ID, RECORDER_ROLE = "recorder", "recorder"
 FUZZ_ID, FUZZ_ROLE = "fuzz", "fuzz"
 AGENT_EXIT_GRACE_S = 3.0  # after the sim's `done`, before SIGTERM
@@ -258,7 +265,7 @@ class Supervisor:
     def _spawn(self, name: str, role: str, args: list[str]) -> Child:
         log_path = self.log_dir / f"{role}-{name}.log" if role != Role.SIM else self.log_dir / "sim.log"
         fh = log_path.open("wb")
-        env = {**os.environ, **CHILD_ENV}
+        env = {k: v for k, v in os.environ.items() if k not in CHILD_ENV_DROP} | CHILD_ENV
         try:
             popen = subprocess.Popen(
                 [sys.executable, "-m", *args],
