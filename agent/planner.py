@@ -271,6 +271,17 @@ def plan(
     # position is the centre of the free region.
     if world.distance(p_r[None])[0] < radius:
         p_r = state.p.copy()
+    else:
+        # The drone itself must lie in the attractor's region (the ray cast from the attractor reaches
+        # it), or the first samples are infeasible. Grid ray casts from either end can disagree by a voxel,
+        # so check in the planner's own direction; if not, the drone's position is the centre.
+        to_p = state.p - p_r
+        dist_p = float(np.linalg.norm(to_p))
+        if dist_p > _EPS:
+            unit = (to_p / dist_p)[None]
+            reach_p = _clearance_in_box(world, p_r, unit, np.array([dist_p]), radius, box_lo, box_hi)
+            if reach_p[0] < dist_p - params.residual_threshold:
+                p_r = state.p.copy()
 
     # Warm start: least-squares fit of the previous plan, or hold position.
     if prev_pos is not None:
