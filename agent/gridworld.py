@@ -61,12 +61,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage
-from scipy.spatial import cKDTree
 
 from agent.world import Box
 
@@ -101,6 +99,8 @@ def _point_to_cubes(points: Array, centres: Array, half: float) -> Array:
 
 def _squared_edt(free: BoolGrid) -> NDArray[np.int32]:
     """Squared Euclidean distance (voxel^2, exact integers) from every voxel centre to the nearest False."""
+    from scipy import ndimage  # lazy: agents that never need it do not pay for scipy
+
     edt = ndimage.distance_transform_edt(free)
     np.multiply(edt, edt, out=edt)
     np.rint(edt, out=edt)
@@ -195,7 +195,7 @@ class GridWorld:
         self._dist_tables: _DistanceTables | None = None
         self._lattice: _Lattice | None = None
         self._offset_tables: dict[float, _OffsetTable] = {}
-        self._tree: cKDTree | None = None
+        self._tree: Any = None  # scipy.spatial.cKDTree, built lazily
         self._occ_centres: Array | None = None
         self._inflated_cache: dict[float, tuple[BoolGrid, int]] = {}
         self._ray_cache: dict[float, _RayField] = {}
@@ -443,6 +443,8 @@ class GridWorld:
         """`_exact_near` for large thresholds by k-d tree: minimum over cubes with centres in reach."""
         if self._tree is None:
             self._occ_centres = self._origin + (np.argwhere(self._occ) + 0.5) * self._res
+            from scipy.spatial import cKDTree
+
             self._tree = cKDTree(self._occ_centres)
         centres = self._occ_centres
         assert centres is not None
@@ -482,6 +484,8 @@ class GridWorld:
         structure = centre_to_cube < threshold - self._float_tol
         pad = reach + 1  # the outermost padded layer is always free
         occ = np.pad(self._occ, pad, mode="constant", constant_values=False)
+        from scipy import ndimage
+
         blocked = ndimage.binary_dilation(occ, structure=structure) if not self._empty else occ
         blocked.setflags(write=False)
         self._inflated_cache[key] = (blocked, pad)
@@ -503,6 +507,8 @@ class GridWorld:
         if blocked.any():
             # Squared cube-to-blocked-cube distance: 3x3x3 minimum of the squared centre EDT (per axis,
             # max(|k| - 1, 0) = min over s in {-1, 0, 1} of |k - s|). Outside the grid it only grows.
+            from scipy import ndimage
+
             cube_sq = ndimage.minimum_filter(_squared_edt(~blocked), size=3, mode="nearest")
             # 1 + J as a function of the (integer) squared distance, tabulated up to where J saturates.
             cap = int(math.ceil((MAX_SKIP_STEPS + 2) * self._step / self._res)) ** 2
