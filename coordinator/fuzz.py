@@ -75,6 +75,9 @@ FAULT_CLASSES = (
     "bad_key",
     "delete",
 )
+# Oversized payloads (> 64 KiB each, copied by zenoh to every subscriber) are the expensive ones: a quarter of
+# the weight of the others, so a 1000 msg/s fuzz moves ~20 MB/s through the router rather than ~70.
+FAULT_WEIGHTS = tuple(0.25 if f == "oversized" else 1.0 for f in FAULT_CLASSES)
 
 
 def _valid(kind: str, sender: str, seq: int) -> Msg:
@@ -160,7 +163,7 @@ class Fuzzer:
     def one(self) -> tuple[str, str, str, bytes | None]:
         """(fault class, message kind, key, payload or None for a DELETE)."""
         rng = self.rng
-        fault = rng.choice(FAULT_CLASSES)
+        fault = rng.choices(FAULT_CLASSES, weights=FAULT_WEIGHTS)[0]
         kind = rng.choice(("state", "plan", "goal", "clock", "event"))
         key = rng.choice(self.keys(kind))
         self.seq += 1

@@ -25,9 +25,12 @@ replan period (for the supervisor, the recorder, mission steps). Plans are *spli
 plan waits until the step in which its t0 falls and then replaces the drone's plan; a plan arriving after its
 t0 (late: planning + transport took longer than the agent's lead) is applied at once and counted
 (``realtime.late_plans``; the sim then flies it from the current time, evaluated at absolute time, so the jump
-is only the difference between the old and the new plan at that time). A drone whose flown plan is older than
-``stale_after_s`` is a deadline miss (one per episode). Steps the sim could not run on time are caught up at
-once and counted (``realtime.overruns``). Before tick 0 the sim waits until every agent is ready
+is only the difference between the old and the new plan at that time -- both start from the same state at t0);
+one later than ``MAX_LATE_S`` is not spliced at all (``realtime.too_late_plans``). A drone whose flown plan
+is older than ``stale_after_s`` is a deadline miss (one per episode). Steps the sim could not run on time are
+caught up at once and counted (``realtime.overruns``).
+
+Before tick 0 the sim waits until every agent is ready
 (``start_timeout_s``); agents that never get ready are removed, with a ``fault`` event.
 
 The sim is the one place that sees every plan, so it also measures the trajectory exchange: publish ->
@@ -89,6 +92,10 @@ EXIT_BAD_INPUT = 2
 EXIT_NO_ROUTER = 4
 EXIT_INTERRUPTED = 5
 POLL_S = 0.2
+# Realtime: a plan arriving this long after its t0 is still spliced in (evaluated at the current time: the
+# jump from the old plan is only their divergence since t0, ~ a dt^2 / 2, a few cm at 0.25 s); a later one is
+# not -- it would teleport the drone -- and the drone keeps flying its current plan (too_late_plans).
+MAX_LATE_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -201,6 +208,7 @@ class SimProcess:
         self.plan_stale: set[str] = set()
         self.lead_margin_ms: list[float] = []  # t0 - sim time on arrival (> 0: the plan came in time)
         self.late_plans = 0
+        self.too_late_plans = 0
         self.overruns = 0
 
     # ---------------------------------------------------------------- inbox
@@ -414,11 +422,15 @@ class SimProcess:
                 due = [m for m in queue_d if m.t0 <= horizon_end]
                 if due:
                     msg = due[-1]
-                    if msg.t0 < sim.t - 1e-9:
-                        self.late_plans += 1
-                    sim.set_plan(d, Trajectory(msg.coeffs, msg.t0, msg.horizon))
-                    self.flown_t0[d] = msg.t0
                     self.pending[d] = [m for m in queue_d if m.t0 > horizon_end]
+                    lateness = sim.t - msg.t0
+                    if lateness > MAX_LATE_S:  # its start lies too far in the past to be spliced in
+                        self.too_late_plans += 1
+                    else:
+                        if lateness > 1e-9:
+                            self.late_plans += 1
+                        sim.set_plan(d, Trajectory(msg.coeffs, msg.t0, msg.horizon))
+                        self.flown_t0[d] = msg.t0
             t0 = self.flown_t0[d]
             age = sim.t - (0.0 if t0 is None else t0)
             if age > DEFAULT_STALE_AFTER_S and d not in self.plan_stale:
@@ -479,6 +491,8 @@ class SimProcess:
                 "replan_period_s": self.period,
                 "overruns": self.overruns,
                 "late_plans": self.late_plans,
+                "too_late_plans": self.too_late_plans,
+                "max_late_s": MAX_LATE_S,
                 "plan_lead_margin_ms": _stats_ms(self.lead_margin_ms),
                 "min_lead_margin_ms": min(self.lead_margin_ms) if self.lead_margin_ms else None,
             }
