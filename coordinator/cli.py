@@ -43,6 +43,7 @@ FAMILIES: tuple[str, ...] = (
     "coordinator.cli_agent",  # agent (one drone's process)
     "coordinator.cli_sim",  # sim (the simulator process alone)
     "coordinator.cli_bridge",  # bridge crazyflie|mavlink (a hardware bridge in place of the sim)
+    "coordinator.cli_router",  # router (a zenoh router for multi-host deployments)
 )
 
 log = logging.getLogger("swarmx")

@@ -542,8 +542,6 @@ class BridgeProcess:
         if self.stop:
             return self._end(EXIT_INTERRUPTED, interrupted=True)
         failed = [d for d, w in self.workers.items() if w.phase in (Phase.FAILED, Phase.LOST)]
-        for d in failed:
-            log.error("%s left out: %s", d, self.workers[d].failure)
         if failed and self.opts.require_all:
             msg = f"--require-all: {len(failed)} drone(s) not up ({', '.join(failed)}); nobody flies"
             log.error("%s", msg)

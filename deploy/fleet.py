@@ -22,8 +22,8 @@ Keys:
 
 * ``uri`` (Crazyflie): a cflib link URI, ``radio://0/80/2M/E7E7E7E701`` or ``udp://HOST:PORT``;
 * ``url`` (MAVLink): a pymavlink connection string (``udpin:0.0.0.0:14550``, ``udpout:HOST:PORT``,
-  ``tcp:HOST:PORT``, ``/dev/ttyACM0``); ``system_id`` / ``component_id``: the vehicle's MAVLink ids
-  (``system_id`` defaults to 1; several vehicles may share one url only with distinct system ids);
+  ``tcp:HOST:PORT``, ``/dev/ttyACM0``), one per vehicle; ``system_id`` / ``component_id``: the vehicle's
+  MAVLink ids (``system_id`` defaults to 1);
 * ``frame_offset``: the vehicle's local origin in the swarm frame (m), see `deploy.frames`;
 * ``command_rate_hz``: how often the bridge samples the drone's plan and sends a setpoint;
 * ``setpoint``: ``full_state`` (p, v, a; Crazyflie full-state / MAVLink position+velocity+acceleration) or
@@ -150,7 +150,7 @@ class Fleet:
 
     def select(self, ids: Sequence[str], backend: Backend | str) -> list[DroneLink]:
         """The links of ``ids`` (a scenario's drones) for ``backend``; FleetError when one is missing or
-        has no link of that kind, or two MAVLink vehicles would share a url and system id."""
+        has no link of that kind, or two vehicles would share a link."""
         backend = Backend(backend)
         missing = [d for d in ids if d not in self.drones]
         if missing:
@@ -163,13 +163,14 @@ class Fleet:
                     f"fleet {self.source}: drones.{link.id} has no {key} (needed by --backend {backend})"
                 )
         if backend is Backend.MAVLINK:
-            seen: dict[tuple[str, int], str] = {}
+            seen: dict[str, str] = {}
             for link in out:
-                k = (str(link.url), link.system_id)
+                k = str(link.url)
                 if k in seen:
                     raise FleetError(
                         f"fleet {self.source}: drones.{link.id} and drones.{seen[k]} share url "
-                        f"{link.url} and system_id {link.system_id}"
+                        f"{link.url}: one MAVLink link per vehicle (a shared telemetry link with "
+                        f"several system ids is not supported yet)"
                     )
                 seen[k] = link.id
         if backend is Backend.CRAZYFLIE:

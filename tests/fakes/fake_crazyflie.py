@@ -24,7 +24,7 @@ Dynamics: ``a = a_ff + kp (p_sp - p) + kd (v_sp - v)``, clipped, at 200 Hz; the 
 out as in the firmware: no setpoint for 2 s while low-level setpoints are in control -> motors cut (it falls).
 
 Behaviours: ``normal``, ``silent`` (never answers), ``garbage`` (answers every packet with random bytes),
-``dropout:T`` (silent T s after take-off).
+``dropout:T`` (silent T s after take-off), ``dropout_moved:D`` (silent once D m from where it took off).
 """
 
 from __future__ import annotations
@@ -109,11 +109,14 @@ class FakeCrazyflie:
         self.landing = False
         self.last_lowlevel = 0.0
         self.t_takeoff: float | None = None
+        self.xy_takeoff: np.ndarray | None = None
+        self.dropped = False
         self.blocks: dict[int, dict[str, object]] = {}
         self.params = {i: v for i, (_g, _n, _t, _c, v) in enumerate(PARAM_TOC)}
         self.rng = random.Random(seed)
         self.counts: dict[str, int] = {}
         self.crashed = False
+        self.last_yaw_deg: float | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"fake-cf-{port}", daemon=True)
         self._boot = time.monotonic()
@@ -132,6 +135,12 @@ class FakeCrazyflie:
             return True
         if self.behaviour.startswith("dropout:") and self.t_takeoff is not None:
             return time.monotonic() - self.t_takeoff > float(self.behaviour.split(":", 1)[1])
+        if self.behaviour.startswith("dropout_moved:") and self.t_takeoff is not None:
+            if self.xy_takeoff is None:
+                self.xy_takeoff = self.p[:2].copy()
+            moved = float(np.linalg.norm(self.p[:2] - self.xy_takeoff))
+            self.dropped = self.dropped or moved > float(self.behaviour.split(":", 1)[1])
+            return self.dropped
         return False
 
     def send(self, port: int, channel: int, data: bytes) -> None:
@@ -364,7 +373,7 @@ class FakeCrazyflie:
             self.v_sp = np.array(vals[4:7], dtype=np.float64) / 1000.0
             self.a_sp = np.array(vals[7:10], dtype=np.float64) / 1000.0
         elif kind == 7 and len(data) >= 17:  # position: <Bffff (yaw in degrees)
-            _k, x, y, z, _yaw_deg = struct.unpack("<Bffff", data[:17])
+            _k, x, y, z, self.last_yaw_deg = struct.unpack("<Bffff", data[:17])
             self.p_sp = np.array([x, y, z])
             self.v_sp = np.zeros(3)
             self.a_sp = np.zeros(3)

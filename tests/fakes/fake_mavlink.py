@@ -7,7 +7,7 @@ NAV_TAKEOFF / NAV_LAND with COMMAND_ACK; follows SET_POSITION_TARGET_LOCAL_NED (
 second-order dynamics: ``a = a_ff + kp (p_sp - p) + kd (v_sp - v)``, clipped, integrated at 200 Hz.
 
 Behaviours for fault tests: ``normal``; ``silent`` (never answers); ``garbage`` (answers with random bytes and
-corrupted frames, never a valid message); ``dropout:T`` (goes silent T s after take-off); ``refuse_arm``.
+corrupted frames, never a valid message); ``dropout:T`` (goes silent T s after take-off); ``dropout_moved:D`` (silent once D m from where it took off); ``refuse_arm``.
 
 Run several from the command line: ``python tests/fakes/fake_mavlink.py --port 14600 --port 14601 ...``.
 """
@@ -78,6 +78,8 @@ class FakeMavlinkVehicle:
         self.landing = False
         self.takeoff_z: float | None = None  # NED z target
         self.t_takeoff: float | None = None
+        self.xy_takeoff: np.ndarray | None = None
+        self.dropped = False
         self.rng = random.Random(seed)
         self.setpoints = 0
         self.commands: list[int] = []
@@ -104,6 +106,12 @@ class FakeMavlinkVehicle:
             return True
         if self.behaviour.startswith("dropout:") and self.t_takeoff is not None:
             return time.monotonic() - self.t_takeoff > float(self.behaviour.split(":", 1)[1])
+        if self.behaviour.startswith("dropout_moved:") and self.t_takeoff is not None:
+            if self.xy_takeoff is None:
+                self.xy_takeoff = self.position_enu[:2].copy()
+            moved = float(np.linalg.norm(self.position_enu[:2] - self.xy_takeoff))
+            self.dropped = self.dropped or moved > float(self.behaviour.split(":", 1)[1])
+            return self.dropped
         return False
 
     # -------------------------------------------------------------- loop

@@ -1,0 +1,207 @@
+"""deploy/: frames and units at the hardware boundary, the fleet file's merge rule and errors, min-jerk
+segments, the run comparison helpers, and the CLI's one-line errors. No radios, no processes."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given
+from hypothesis import strategies as st
+
+from deploy.compare import arrival_point, point_to_polyline
+from deploy.fleet import BUILTIN, Backend, FleetError, PlanLoss, SetpointKind, load_fleet, parse_fleet
+from deploy.frames import (
+    UnitError,
+    check_int16_mm,
+    enu_to_ned,
+    local_to_swarm,
+    ned_to_enu,
+    swarm_to_local,
+    wrap_pi,
+    yaw_enu_to_ned,
+    yaw_ned_to_enu,
+)
+from deploy.vehicle import min_jerk
+
+REPO = Path(__file__).resolve().parents[1]
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+# ------------------------------------------------------------------------------------------------ frames
+def test_enu_to_ned_axes() -> None:
+    # east 1, north 2, up 3 -> north 2, east 1, down -3
+    assert enu_to_ned([1.0, 2.0, 3.0]).tolist() == [2.0, 1.0, -3.0]
+    # a vehicle 1 m above its origin reports z = -1 in LOCAL_NED
+    assert ned_to_enu([0.0, 0.0, -1.0]).tolist() == [0.0, 0.0, 1.0]
+
+
+@given(st.tuples(finite, finite, finite))
+def test_enu_ned_round_trip(v: tuple[float, float, float]) -> None:
+    assert np.allclose(ned_to_enu(enu_to_ned(v)), v)
+
+
+def test_yaw_conventions() -> None:
+    assert math.isclose(yaw_enu_to_ned(0.0), math.pi / 2)  # facing east: 90 deg clockwise from north
+    assert math.isclose(yaw_enu_to_ned(math.pi / 2), 0.0)  # facing north
+    assert math.isclose(yaw_ned_to_enu(yaw_enu_to_ned(0.3)), 0.3)
+    assert math.isclose(wrap_pi(3 * math.pi), math.pi)
+
+
+def test_frame_offset() -> None:
+    off = [2.0, -1.0, 0.5]
+    assert swarm_to_local([2.0, -1.0, 1.5], off).tolist() == [0.0, 0.0, 1.0]
+    assert np.allclose(local_to_swarm(swarm_to_local([0.3, 0.2, 1.0], off), off), [0.3, 0.2, 1.0])
+
+
+def test_full_state_int16_range() -> None:
+    assert check_int16_mm("position", [32.0, -32.0, 1.0]).tolist() == [32.0, -32.0, 1.0]
+    with pytest.raises(UnitError, match="int16"):
+        check_int16_mm("position", [33.0, 0.0, 0.0])
+    with pytest.raises(UnitError):
+        check_int16_mm("velocity", [float("nan"), 0.0, 0.0])
+
+
+def test_cflib_full_state_packs_what_we_check() -> None:
+    """The bound we check is the one cflib's packer has: int(v * 1000) into int16."""
+    import struct
+
+    struct.pack("<h", int(32.766 * 1000))
+    with pytest.raises(struct.error):
+        struct.pack("<h", int(32.768 * 1000))
+
+
+# ------------------------------------------------------------------------------------------------ fleet
+FLEET = {
+    "defaults": {"command_rate_hz": 40, "on_plan_loss": "land"},
+    "types": {"cf21": {"setpoint": "position", "command_rate_hz": 60}, "px4": {"component_id": 1}},
+    "drones": {
+        "cf1": {"type": "cf21", "uri": "radio://0/80/2M/E7E7E7E701"},
+        "cf2": {"type": "cf21", "uri": "udp://127.0.0.1:19850", "command_rate_hz": 100},
+        "px1": {"type": "px4", "url": "udpin:0.0.0.0:14541", "system_id": 3, "frame_offset": [2, 0, 0]},
+        "px2": {"url": "udpout:127.0.0.1:14542"},
+    },
+}
+
+
+def test_fleet_merge_rule() -> None:
+    f = parse_fleet(FLEET, "fleet.yaml")
+    assert f.drones["cf1"].command_rate_hz == 60  # type over defaults
+    assert f.drones["cf2"].command_rate_hz == 100  # drone over type
+    assert f.drones["px1"].command_rate_hz == 40  # defaults over built-in
+    assert f.drones["px2"].command_rate_hz == 40
+    assert f.drones["cf1"].setpoint is SetpointKind.POSITION
+    assert f.drones["px2"].setpoint is SetpointKind(BUILTIN["setpoint"])  # built-in
+    assert f.drones["px1"].on_plan_loss is PlanLoss.LAND
+    assert f.drones["px1"].frame_offset == (2.0, 0.0, 0.0)
+    assert f.drones["px1"].system_id == 3 and f.drones["px2"].system_id == 1
+
+
+def test_fleet_select_for_backend() -> None:
+    f = parse_fleet(FLEET, "fleet.yaml")
+    assert [x.id for x in f.select(["cf1", "cf2"], Backend.CRAZYFLIE)] == ["cf1", "cf2"]
+    with pytest.raises(FleetError, match="drones.cf1 has no url"):
+        f.select(["cf1"], "mavlink")
+    with pytest.raises(FleetError, match="no entry for drone"):
+        f.select(["cf9"], "crazyflie")
+
+
+@pytest.mark.parametrize(
+    ("patch", "message"),
+    [
+        ({"drones": {"a": {"uri": "radio//bad"}}}, "drones.a.uri: must be a cflib URI"),
+        ({"drones": {"a": {"url": "x", "system_id": 300}}}, r"a.system_id: must be an integer in 1..255"),
+        ({"drones": {"a": {"url": "u", "type": "nope"}}}, "drones.a.type: unknown type 'nope'"),
+        ({"drones": {"a": {"url": "u", "colour": 1}}}, "drones.a: unknown key 'colour'"),
+        ({"drones": {"a": {"url": "u", "frame_offset": [0, 1]}}}, "frame_offset: must be a list of 3"),
+        ({"drones": {"a": {"url": "u", "on_plan_loss": "panic"}}}, "on_plan_loss: must be one of hold|land"),
+        ({"drones": {"a b": {"url": "u"}}}, "drone id must match"),
+        ({"defaults": {"command_rate_hz": 0}, "drones": {"a": {"url": "u"}}}, "command_rate_hz: must be > 0"),
+        ({"drones": {}}, "at least one drone"),
+        ({"drone": {}}, "unknown key 'drone'"),
+    ],
+)
+def test_fleet_errors_are_one_line(patch: dict, message: str) -> None:
+    with pytest.raises(FleetError, match=message) as info:
+        parse_fleet(patch, "f.yaml")
+    assert "\n" not in str(info.value) and str(info.value).startswith("fleet f.yaml: ")
+
+
+def test_fleet_shared_link_rejected(tmp_path: Path) -> None:
+    doc = {"drones": {"a": {"url": "udpin:0.0.0.0:14550"}, "b": {"url": "udpin:0.0.0.0:14550"}}}
+    path = tmp_path / "fleet.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(FleetError, match="share url"):
+        load_fleet(path).select(["a", "b"], "mavlink")
+    path.write_text("drones: {a: [unclosed\n")
+    with pytest.raises(FleetError, match="not valid YAML at line"):
+        load_fleet(path)
+
+
+def test_example_fleet_files_load() -> None:
+    for path in sorted((REPO / "deploy" / "configs").glob("fleet-*.yaml")):
+        assert load_fleet(path).drones, path
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+def test_min_jerk_segment() -> None:
+    p0, p1 = np.zeros(3), np.array([1.0, 2.0, 0.0])
+    assert np.allclose(min_jerk(p0, p1, 2.0, 0.0).p, p0)
+    end = min_jerk(p0, p1, 2.0, 2.0)
+    assert np.allclose(end.p, p1) and np.allclose(end.v, 0) and np.allclose(end.a, 0)
+    mid = min_jerk(p0, p1, 2.0, 1.0)
+    assert np.allclose(mid.p, p0 + 0.5 * p1) and np.allclose(mid.v, 1.875 / 2.0 * p1)
+
+
+def test_arrival_point_and_deviation() -> None:
+    path = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    a = arrival_point(path, np.array([2.0, 0, 0]), 0.2)
+    assert a is not None and np.allclose(a, [1.8, 0, 0])
+    assert arrival_point(path, np.array([5.0, 0, 0]), 0.2) is None
+    d = point_to_polyline(np.array([[0.5, 0.1, 0], [3.0, 0, 0]]), path)
+    assert np.allclose(d, [0.1, 1.0])
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+def _swarmx(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "coordinator.cli", *args], capture_output=True, text=True, cwd=REPO, timeout=60
+    )
+
+
+def test_cli_backend_needs_fleet() -> None:
+    r = _swarmx("run", "deploy/configs/lanes4.yaml", "--backend", "mavlink")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "needs --fleet" in r.stderr
+
+
+def test_cli_bridge_bad_fleet(tmp_path: Path) -> None:
+    bad = tmp_path / "fleet.yaml"
+    bad.write_text(yaml.safe_dump({"drones": {"d1": {"url": "udpout:127.0.0.1:1", "system_id": 0}}}))
+    r = _swarmx("bridge", "mavlink", "deploy/configs/lanes4.yaml", "--fleet", str(bad))
+    assert r.returncode == 2
+    assert "system_id: must be an integer in 1..255" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_example_router_configs_load() -> None:
+    from transport.config import make_config
+
+    files = sorted((REPO / "deploy" / "configs").glob("router-*.json5"))
+    assert files
+    for path in files:
+        assert make_config(file=path).get_json("mode") == '"router"', path
+
+
+def test_acl_config_shape() -> None:
+    from deploy.router import acl_config
+
+    acl = acl_config("swarmx", ["swarm-member"])
+    assert acl["default_permission"] == "deny"
+    assert acl["rules"][0]["key_exprs"] == ["swarmx/**"]  # type: ignore[index]
+    with pytest.raises(ValueError, match="at least one member"):
+        acl_config("swarmx", [])
