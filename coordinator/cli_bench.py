@@ -1,7 +1,12 @@
 """Command family: `swarmx bench ...` -- benchmarks.
 
-`BENCHMARKS` maps a benchmark name to the function that registers its subparser; add `swarmx bench swarm`
-(the paper's evaluation: sizes x trials x worlds) by adding an entry.
+`BENCHMARKS` maps a benchmark name to the function that registers its subparser:
+
+    solve     the AM solver alone on a fixed, seeded problem set (coordinator.bench_solve)
+    swarm     the paper's evaluation: worlds x swarm sizes x trials -> table + plots (coordinator.bench_swarm)
+    scaling   per-agent solve time against neighbour count and horizon K (coordinator.bench_scaling)
+
+Parsers only here; handlers import the benchmark modules lazily (`swarmx --help` stays fast).
 """
 
 from __future__ import annotations
@@ -9,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from coordinator.cli_common import EXIT_OK, add_common, fail
 
@@ -21,8 +26,10 @@ if TYPE_CHECKING:
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     bench = sub.add_parser(
         "bench",
-        help="benchmarks (solve: the AM solver alone)",
-        description="Benchmarks. 'swarmx bench solve' times the AM solver on a fixed, seeded problem set.",
+        help="benchmarks (swarm: the paper's evaluation; scaling; solve: the AM solver alone)",
+        description="Benchmarks. 'swarmx bench swarm' is the paper's evaluation (worlds x swarm sizes x "
+        "trials -> table, CSV/JSON, plots); 'swarmx bench scaling' times one agent's solve against neighbour "
+        "count and horizon; 'swarmx bench solve' times the AM solver on a fixed, seeded problem set.",
     )
     add_common(bench)
     bench.set_defaults(func=_no_benchmark)
@@ -97,7 +104,284 @@ def cmd_bench_solve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------------------- bench swarm
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers (got {text!r})") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected at least one integer (got {text!r})")
+    return values
+
+
+def _positive(kind: type[int] | type[float]) -> Callable[[str], Any]:
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not value > 0 or value == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be positive (got {text})")
+        return value
+
+    return parse
+
+
+def _planner_overrides(items: list[str]) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            fail(f"bench: --planner expects KEY=VALUE, e.g. v_max=1.5 (got {item!r})")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            fail(f"bench: --planner {item!r}: the value is not a number, list or string")
+    return out
+
+
+def _register_swarm(kinds: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = kinds.add_parser(
+        "swarm",
+        help="the paper's evaluation: worlds x swarm sizes x seeded random trials -> table + plots",
+        description="The paper's evaluation (AMSwarmX Sec. V, Fig. 5): for every world and swarm size, "
+        "seeded trials with random starts and goals (>= 0.6 m apart, >= 0.45 m from obstacles, goals "
+        ">= 0.6 m from every start, z in [0.5, 0.7]) flown in lockstep; a table per world x size "
+        "(success rate, collisions, mission time, per-agent solve ms, AM iterations, min ellipsoid "
+        "metric, min obstacle distance), written as CSV and JSON with PNG plots. Resumable: trials are "
+        "appended to OUT_DIR/trials.jsonl and a re-run skips those already flown with the same parameters.",
+    )
+    p.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        metavar="MAP",
+        help="a world: an OctoMap .bt file or a built-in world (bookstore, room, empty); repeatable "
+        "(default: the built-in bookstore and room)",
+    )
+    p.add_argument(
+        "--sizes",
+        type=_int_list,
+        default=None,
+        metavar="N,N,...",
+        help="swarm sizes (default 10,20,30,40,50)",
+    )
+    p.add_argument(
+        "--trials", type=_positive(int), default=None, metavar="T", help="trials per size (default 30)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the first trial; trial t uses seed + t (default 0)"
+    )
+    p.add_argument(
+        "--time-limit",
+        type=_positive(float),
+        default=None,
+        metavar="SEC",
+        help="sim time limit per trial (default 60)",
+    )
+    p.add_argument(
+        "--inprocess",
+        action="store_true",
+        help="plan every drone in the trial's process (faster; identical trajectories)",
+    )
+    p.add_argument(
+        "--jobs", type=_positive(int), default=1, metavar="N", help="trials flown at a time (default 1)"
+    )
+    p.add_argument(
+        "--out-dir",
+        default=None,
+        metavar="DIR",
+        help="trials file, summary CSV/JSON, plots (default runs/bench-swarm)",
+    )
+    p.add_argument(
+        "--planner",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="planner parameter override (repeatable)",
+    )
+    p.add_argument(
+        "--keep-runs",
+        action="store_true",
+        help="multi-process: keep each trial's run folder (logs, world file)",
+    )
+    p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    p.add_argument("--json", action="store_true", help='end with one line of JSON: {"cells": [...]}')
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    add_common(p)
+    p.set_defaults(func=cmd_bench_swarm)
+
+
+def cmd_bench_swarm(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from agent.errors import PlannerInputError
+    from coordinator import bench_swarm as bs
+
+    sizes = args.sizes or bs.DEFAULT_SIZES
+    if any(n < 1 for n in sizes):
+        fail(f"bench swarm: --sizes must be positive (got {','.join(map(str, sizes))})")
+    planner = _planner_overrides(args.planner)
+    try:
+        worlds = bs.resolve_worlds(args.map)
+        config = bs.SwarmBenchConfig(
+            worlds=worlds,
+            sizes=tuple(dict.fromkeys(sizes)),
+            trials=args.trials or bs.DEFAULT_TRIALS,
+            seed=args.seed,
+            time_limit_s=args.time_limit or bs.DEFAULT_TIME_LIMIT_S,
+            runtime=bs.Runtime.INPROCESS if args.inprocess else bs.Runtime.MULTIPROCESS,
+            jobs=args.jobs,
+            out_dir=Path(args.out_dir or bs.DEFAULT_OUT_DIR),
+            planner=planner,
+            keep_runs=args.keep_runs,
+        )
+        config.params_hash  # noqa: B018 - validates the planner overrides
+    except (bs.BenchError, PlannerInputError) as exc:
+        fail(f"bench swarm: {exc}")
+    try:
+        outcome = bs.run_bench(config, progress=not args.quiet, plots=not args.no_plots)
+    except KeyboardInterrupt:
+        sys.stderr.write(
+            f"swarmx bench swarm: interrupted; finished trials are kept in {config.trials_path} "
+            "(run the same command again to resume)\n"
+        )
+        raise
+    except bs.BenchAborted as exc:
+        fail(f"bench swarm: {exc}; finished trials are kept in {config.trials_path} (re-run to resume)", 1)
+    title = (
+        f"swarmx bench swarm: {config.trials} trials per cell, {config.time_limit_s:g} s limit, "
+        f"{config.runtime} lockstep (params {config.params_hash}; {outcome.flown} flown now, "
+        f"{outcome.skipped} from {config.trials_path})"
+    )
+    bs.print_table(outcome.cells, title)
+    print("written: " + ", ".join(str(p) for p in outcome.files))
+    if args.no_plots:
+        pass
+    elif outcome.plots is None:
+        sys.stderr.write(
+            "swarmx bench swarm: plots skipped: matplotlib is not installed (pip install 'swarmx[viz]')\n"
+        )
+    else:
+        print("plots: " + ", ".join(str(p) for p in outcome.plots))
+    if args.json:
+        print(bs.json_line(outcome.cells))
+    sys.stdout.flush()
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------- bench scaling
+
+
+SCALING_NEIGHBOURS = (0, 1, 2, 5, 10, 20, 30, 40, 49)
+SCALING_HORIZONS = (20, 30, 40, 60, 80)
+SCALING_HORIZON_NEIGHBOURS = 10
+SCALING_SEEDS = 5
+SCALING_TICKS = 10
+
+
+def _register_scaling(kinds: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = kinds.add_parser(
+        "scaling",
+        help="per-agent solve time against neighbour count and horizon K",
+        description="How one agent's solve cost grows with the work: one drone plans among N neighbours "
+        "(random crossing traffic within its reach, seeded) for N in --neighbours, and with N = "
+        "--horizon-neighbours for each horizon K in --horizons (same 3 s horizon, goal cost on the same "
+        "final quarter). Prints a table, writes CSV (and a PNG).",
+    )
+    p.add_argument(
+        "--neighbours",
+        type=_int_list,
+        default=SCALING_NEIGHBOURS,
+        metavar="N,N,...",
+        help=f"neighbour counts (default {','.join(map(str, SCALING_NEIGHBOURS))})",
+    )
+    p.add_argument(
+        "--horizons",
+        type=_int_list,
+        default=SCALING_HORIZONS,
+        metavar="K,K,...",
+        help=f"horizon sample counts K (default {','.join(map(str, SCALING_HORIZONS))})",
+    )
+    p.add_argument(
+        "--horizon-neighbours",
+        type=int,
+        default=SCALING_HORIZON_NEIGHBOURS,
+        metavar="N",
+        help=f"neighbours in the horizon sweep (default {SCALING_HORIZON_NEIGHBOURS})",
+    )
+    p.add_argument(
+        "--seeds",
+        type=_positive(int),
+        default=SCALING_SEEDS,
+        metavar="S",
+        help=f"random configurations per point (default {SCALING_SEEDS})",
+    )
+    p.add_argument(
+        "--ticks",
+        type=_positive(int),
+        default=SCALING_TICKS,
+        metavar="T",
+        help=f"timed planning ticks per configuration (default {SCALING_TICKS})",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the first configuration (default 0)")
+    p.add_argument(
+        "--out-dir", default="runs/bench-scaling", metavar="DIR", help="CSV and PNG (default %(default)s)"
+    )
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help='end with one line of JSON: {"neighbours": [...], "horizons": [...]}',
+    )
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    add_common(p)
+    p.set_defaults(func=cmd_bench_scaling)
+
+
+def cmd_bench_scaling(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from agent.errors import PlannerInputError
+    from coordinator import bench_scaling as sc
+
+    if any(n < 0 for n in args.neighbours) or args.horizon_neighbours < 0:
+        fail("bench scaling: neighbour counts must be >= 0")
+    if any(k < 4 for k in args.horizons):
+        fail("bench scaling: horizons K must be >= 4")
+    try:
+        result = sc.run(
+            neighbours=args.neighbours,
+            horizons=args.horizons,
+            horizon_neighbours=args.horizon_neighbours,
+            seeds=args.seeds,
+            ticks=args.ticks,
+            seed=args.seed,
+            progress=not args.quiet,
+        )
+    except (sc.ScalingError, PlannerInputError) as exc:
+        fail(f"bench scaling: {exc}")
+    out_dir = Path(args.out_dir)
+    files = sc.write_outputs(result, out_dir, plots=not args.no_plots)
+    sc.print_report(result)
+    print("written: " + ", ".join(str(p) for p in files))
+    if not args.no_plots and not any(str(p).endswith(".png") for p in files):
+        sys.stderr.write(
+            "swarmx bench scaling: plot skipped: matplotlib is not installed (pip install 'swarmx[viz]')\n"
+        )
+    if args.json:
+        print(sc.json_line(result))
+    sys.stdout.flush()
+    return EXIT_OK
+
+
 BENCHMARKS: dict[str, Callable[[argparse._SubParsersAction], None]] = {  # type: ignore[type-arg]
     "solve": _register_solve,
-    # "swarm": coordinator.cli_bench_swarm.register   (the paper's evaluation; to be added)
+    "swarm": _register_swarm,
+    "scaling": _register_scaling,
 }
