@@ -42,6 +42,7 @@ LOG_VARS = (
     "stateEstimate.vz",
 )
 MAX_LOG_RATE_HZ = 100.0
+SUPERVISOR_PROTOCOL = 12  # CRTP version from which cflib reads the supervisor bitfield
 
 _drivers_ready = False
 _drivers_lock = threading.Lock()
@@ -126,6 +127,11 @@ class CrazyflieVehicle(Vehicle):
 
     def arm(self, timeout_s: float) -> None:
         sup = self.cf.supervisor
+        if self.cf.platform.get_protocol_version() < SUPERVISOR_PROTOCOL:
+            # older firmware: no supervisor bitfield to confirm with (brushed CF2.x arm themselves); cflib
+            # sends the request on the legacy platform channel
+            sup.send_arming_request(True)
+            return
         deadline = time.monotonic() + timeout_s
         while True:
             sup.send_arming_request(True)

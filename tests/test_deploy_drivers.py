@@ -128,9 +128,11 @@ def cf():  # type: ignore[no-untyped-def]
 
     made = []
 
-    def make(behaviour: str = "normal", offset=(0.0, 0.0, 0.0), setpoint: str = "full_state"):  # type: ignore[no-untyped-def]
+    def make(  # type: ignore[no-untyped-def]
+        behaviour: str = "normal", offset=(0.0, 0.0, 0.0), setpoint: str = "full_state", protocol: int = 12
+    ):
         port = free_udp_port()
-        fake = FakeCrazyflie(port, (1.0, 2.0, 0.0), behaviour=behaviour).start()
+        fake = FakeCrazyflie(port, (1.0, 2.0, 0.0), behaviour=behaviour, protocol=protocol).start()
         fleet = parse_fleet(
             {
                 "drones": {
@@ -193,3 +195,10 @@ def test_crazyflie_bad_vehicle_fails_in_time(cf, behaviour: str) -> None:  # typ
     with pytest.raises(VehicleError, match="cannot connect") as info:
         v.connect(1.5)
     assert time.monotonic() - t0 < 4.0 and "\n" not in str(info.value)
+
+
+def test_crazyflie_legacy_firmware_arms_on_the_platform_channel(cf) -> None:  # type: ignore[no-untyped-def]
+    fake, v = cf(protocol=10)  # before the supervisor port: no bitfield to confirm with
+    v.connect(5.0)
+    v.arm(1.0)
+    assert wait(lambda: fake.armed, 2.0)

@@ -205,8 +205,11 @@ class FakeCrazyflie:
             self.send(P_LINK, 1, b"Bitcraze Crazyflie")
 
     def _platform(self, ch: int, data: bytes) -> None:
+        if ch == 0 and len(data) >= 2 and data[0] == 1:  # legacy arming request (protocol < 12)
+            self.armed = bool(data[1])
+            return
         if ch == 1 and data and data[0] == 0:
-            self.send(P_PLATFORM, 1, bytes([0, PROTOCOL_VERSION]))
+            self.send(P_PLATFORM, 1, bytes([0, self.protocol]))
 
     def _toc(self, port: int, data: bytes, items: list[tuple[str, str, int]]) -> None:
         cmd = data[0]

@@ -7,7 +7,8 @@ NAV_TAKEOFF / NAV_LAND with COMMAND_ACK; follows SET_POSITION_TARGET_LOCAL_NED (
 second-order dynamics: ``a = a_ff + kp (p_sp - p) + kd (v_sp - v)``, clipped, integrated at 200 Hz.
 
 Behaviours for fault tests: ``normal``; ``silent`` (never answers); ``garbage`` (answers with random bytes and
-corrupted frames, never a valid message); ``dropout:T`` (goes silent T s after take-off); ``dropout_moved:D`` (silent once D m from where it took off); ``refuse_arm``.
+corrupted frames, never a valid message); ``dropout:T`` (goes silent T s after take-off);
+``dropout_moved:D`` (silent once D m from where it took off); ``refuse_arm``.
 
 Run several from the command line: ``python tests/fakes/fake_mavlink.py --port 14600 --port 14601 ...``.
 """
