@@ -90,8 +90,10 @@ class FakeCrazyflie:
         start: tuple[float, float, float] = (0.0, 0.0, 0.0),
         behaviour: str = "normal",
         seed: int = 0,
+        protocol: int = PROTOCOL_VERSION,
     ) -> None:
         self.port = port
+        self.protocol = protocol
         self.behaviour = behaviour
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
