@@ -40,7 +40,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -49,8 +48,9 @@ import numpy as np
 
 from agent.core import AgentCore
 from agent.errors import GuidanceError
-from agent.types import DroneState, Neighbour, Plan, PlanStatus, Trajectory
+from agent.types import DroneState, Neighbour, Plan, Trajectory
 from sim.core import Simulator
+from sim.lockstep import PlannerTally, plan_digest_update
 from sim.results import build_results
 from sim.scenario import Scenario
 
@@ -95,13 +95,6 @@ def neighbours_of(
 def agent_tick(core: AgentCore, state: DroneState, neighbours: Sequence[Neighbour]) -> Plan:
     """One drone's planning tick (step 2 of the protocol). The multi-process agent calls the same thing."""
     return core.step(state, neighbours)
-
-
-def plan_digest_update(h: hashlib._Hash, drone_id: str, trajectory: Trajectory) -> None:
-    """Fold one shared plan into the run digest (id, t0, horizon, little-endian float64 coefficients)."""
-    h.update(drone_id.encode())
-    h.update(np.array([trajectory.t0, trajectory.horizon], dtype="<f8").tobytes())
-    h.update(np.ascontiguousarray(trajectory.coeffs, dtype="<f8").tobytes())
 
 
 # ---------------------------------------------------------------------------- set-up
@@ -151,43 +144,6 @@ def _check_missions(scenario: Scenario) -> None:
 # ---------------------------------------------------------------------------- the loop
 
 
-@dataclass
-class PlannerTally:
-    """Planner statistics over a run (per drone and overall)."""
-
-    iterations: dict[str, list[int]]
-    statuses: dict[str, Counter[str]]
-
-    @classmethod
-    def for_ids(cls, ids: Sequence[str]) -> PlannerTally:
-        return cls({i: [] for i in ids}, {i: Counter() for i in ids})
-
-    def add(self, drone_id: str, plan: Plan) -> None:
-        self.iterations[drone_id].append(plan.iterations)
-        self.statuses[drone_id][plan.status.value] += 1
-
-    def to_dict(self) -> dict[str, Any]:
-        all_iters = [n for v in self.iterations.values() for n in v]
-        total: Counter[str] = Counter()
-        for c in self.statuses.values():
-            total.update(c)
-        plans = sum(total.values())
-        return {
-            "plans": plans,
-            "mean_iterations": float(np.mean(all_iters)) if all_iters else None,
-            "max_iterations": max(all_iters) if all_iters else None,
-            "converged_fraction": total[PlanStatus.OK.value] / plans if plans else None,
-            "statuses": {s.value: total[s.value] for s in PlanStatus},
-            "per_drone": {
-                i: {
-                    "mean_iterations": float(np.mean(v)) if v else None,
-                    "statuses": {s: n for s, n in sorted(self.statuses[i].items())},
-                }
-                for i, v in self.iterations.items()
-            },
-        }
-
-
 def run_inprocess(
     scenario: Scenario,
     *,
@@ -216,8 +172,8 @@ def run_inprocess(
             pl = plans[i]
             sim.set_plan(i, pl.trajectory)
             sim.record_plan_stats(i, pl.solve_time_ms, pl.status)
-            tally.add(i, pl)
-            plan_digest_update(digest, i, pl.trajectory)
+            tally.add(i, pl.iterations, pl.status.value)
+            plan_digest_update(digest, i, pl.trajectory.coeffs, pl.trajectory.t0, pl.trajectory.horizon)
         shared = {i: plans[i].trajectory for i in order}
         step_before = sim.mission_step
         report = sim.step()

@@ -1,9 +1,8 @@
 """Lockstep book-keeping shared by every runtime that drives a `Simulator` tick by tick.
 
-The run digest and the planner tally are defined exactly as in `coordinator.inprocess` (the reference loop),
-so the multi-process sim's results carry the same ``lockstep_digest`` and ``planner_stats`` when it flies the
-same plans. They live here, below ``coordinator``, because the sim process cannot import the coordinator
-(dependency direction); `coordinator.inprocess` can import them from here.
+The run digest and the planner tally: the in-process reference loop (`coordinator.inprocess`) and the sim
+process both use these, so their results carry the same ``lockstep_digest`` and ``planner_stats`` when they
+fly the same plans. They live below ``coordinator`` because the sim process cannot import it.
 """
 
 from __future__ import annotations
@@ -23,9 +22,7 @@ Array = NDArray[np.float64]
 
 
 def plan_digest_update(h: hashlib._Hash, drone_id: str, coeffs: Array, t0: float, horizon: float) -> None:
-    """Fold one shared plan into the run digest (id, t0, horizon, little-endian float64 coefficients).
-
-    Byte-for-byte what `coordinator.inprocess.plan_digest_update` folds for a `Trajectory`."""
+    """Fold one shared plan into the run digest (id, t0, horizon, little-endian float64 coefficients)."""
     h.update(drone_id.encode())
     h.update(np.array([t0, horizon], dtype="<f8").tobytes())
     h.update(np.ascontiguousarray(coeffs, dtype="<f8").tobytes())
