@@ -87,8 +87,8 @@ def _basis(n: int, num_samples: int, horizon: float) -> _Basis:
         gram_acc=fa.T @ fa,
         gram_jerk=jf.T @ jf,
         jerk_fix=jf.T @ Wddd[:, :3],
-        pinv_pos=np.linalg.pinv(fp),
-        brake_solve=np.linalg.inv(brake),
+        pinv_pos=np.asarray(np.linalg.pinv(fp), dtype=np.float64),
+        brake_solve=np.asarray(np.linalg.inv(brake), dtype=np.float64),
     )
 
 

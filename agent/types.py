@@ -17,7 +17,7 @@ Array = NDArray[np.float64]
 def _vec3(name: str, value: object) -> Array:
     arr = np.asarray(value, dtype=np.float64).reshape(-1)
     if arr.shape != (3,):
-        raise PlannerInputError(f"{name} must be a 3-vector (got shape {np.shape(value)})")
+        raise PlannerInputError(f"{name} must be a 3-vector (got {arr.size} numbers)")
     if not np.all(np.isfinite(arr)):
         raise PlannerInputError(f"{name} must be finite (got {arr.tolist()})")
     arr.setflags(write=False)
