@@ -202,7 +202,7 @@ def _place(
     while len(accepted) < count and tried < budget:
         cand = rng.uniform(box_lo, box_hi, size=(PLACEMENT_BATCH, 3))
         tried += PLACEMENT_BATCH
-        ok = np.asarray(world.distance(cand)) >= clearance
+        ok = _distance(world, cand, clearance) >= clearance
         if len(avoid):
             ok &= np.linalg.norm(cand[:, None] - avoid[None], axis=2).min(axis=1) >= avoid_spacing
         for c in cand[ok]:
@@ -216,6 +216,14 @@ def _place(
             f"{tried} tries (placed {len(accepted)}); use fewer drones or a larger world"
         )
     return np.asarray(accepted)
+
+
+def _distance(world: World, points: Array, clearance: float) -> Array:
+    """Distances exact at least up to `clearance` (a GridWorld is exact only below its `exact_below`, a
+    lower bound above it, which would reject free points near the threshold)."""
+    if isinstance(world, GridWorld):
+        return np.asarray(world.distance(points, exact_below=clearance + world.resolution))
+    return np.asarray(world.distance(points))
 
 
 def random_starts_goals(

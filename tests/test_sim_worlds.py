@@ -52,7 +52,7 @@ def test_random_starts_goals_follow_the_spacing_rules_for_fifty(name: str) -> No
     for pts in (starts, goals):
         d = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(50) * 1e9
         assert d.min() >= 0.6
-        assert world.distance(pts).min() >= 0.45
+        assert world.distance(pts, exact_below=0.6).min() >= 0.45  # exact, not the lower bound
         assert pts[:, 2].min() >= 0.5 and pts[:, 2].max() <= 0.7
     assert np.linalg.norm(goals[:, None] - starts[None], axis=2).min() >= 0.6
     again = random_starts_goals(world, 50, seed=7)
