@@ -115,6 +115,7 @@ class Verification:
     ok: bool
     worst: float  # largest constraint violation beyond tolerance, in the constraint's units (0 if ok)
     reasons: tuple[str, ...]
+    first_unsafe: int = 1 << 30  # first sample index with an inter-agent or obstacle violation (none: large)
 
 
 def verify(
@@ -133,6 +134,7 @@ def verify(
     g = params.gravity
     reasons: list[str] = []
     worst = 0.0
+    first_unsafe = 1 << 30
     p, v, a = positions[1:], velocities[1:], accelerations[1:]
     speed = np.linalg.norm(v, axis=1).max(initial=0.0)
     if speed > params.v_max + params.tol_speed:
@@ -147,22 +149,25 @@ def verify(
         semi = np.asarray(params.ellipsoid_semi_axes)
         metric = np.linalg.norm((positions[None] - neighbour_positions) / semi, axis=2)  # (N, K)
         floor = ellipsoid_floor(positions[0], neighbour_positions, semi, params)[:, 1:] - params.tol_ellipsoid
-        short = (floor - metric[:, 1:]).max()
+        deficit = (floor - metric[:, 1:]).max(axis=0)  # (K-1,) worst neighbour per sample
+        short = deficit.max()
         if short > 0:
             reasons.append(f"ellipsoid metric {metric[:, 1:].min():.3f} < 1")
             worst = max(worst, float(short))
+            first_unsafe = min(first_unsafe, 1 + int(np.argmax(deficit > 0)))
     dist = world.distance(positions)
     floor_o = min(params.drone_radius, float(dist[0])) - params.tol_obstacle
     if dist[1:].size and dist[1:].min() < floor_o:
         reasons.append(f"obstacle distance {dist[1:].min():.3f} < {params.drone_radius}")
         worst = max(worst, floor_o - float(dist[1:].min()))
+        first_unsafe = min(first_unsafe, 1 + int(np.argmax(dist[1:] < floor_o)))
     lo, hi = world.bounds
     r = params.drone_radius
     out = np.maximum((lo + r) - p, p - (hi - r)).max(initial=-np.inf)
     if out > params.tol_bounds:
         reasons.append(f"outside bounds by {out:.3f}")
         worst = max(worst, float(out))
-    return Verification(ok=not reasons, worst=worst, reasons=tuple(reasons))
+    return Verification(ok=not reasons, worst=worst, reasons=tuple(reasons), first_unsafe=first_unsafe)
 
 
 def ellipsoid_floor(p0: Array, neighbour_positions: Array, semi: Array, params: PlannerParams) -> Array:
@@ -410,7 +415,7 @@ def plan(
     message = ""
     if not check.ok:
         candidate, positions, status, message = _fallback(
-            state, times, B, c_fix, previous, xi_all, world, params, check
+            state, times, B, c_fix, previous, xi_all, world, params, check, candidate, positions
         )
 
     return Plan(
@@ -467,8 +472,14 @@ def _fallback(
     world: World,
     params: PlannerParams,
     failed: Verification,
+    candidate: Trajectory,
+    candidate_positions: Array,
 ) -> tuple[Trajectory, Array, PlanStatus, str]:
-    """The best safe alternative to a plan that failed verification: previous plan shifted, or braking."""
+    """The best safe alternative to a plan that failed verification: previous plan shifted, or braking.
+
+    When nothing verifies (dense traffic can make the far end of every candidate conflict with someone's
+    predicted trajectory), the candidate whose first inter-agent or obstacle violation comes latest is
+    flown -- replanning fixes a conflict 2 s ahead, not one 0.2 s ahead -- and flagged `infeasible`."""
     options: list[tuple[Trajectory, Array, PlanStatus, Verification]] = []
     if previous is not None:
         tr = previous.trajectory
@@ -488,7 +499,8 @@ def _fallback(
     for tr, pos, status, ver in options:
         if ver.ok:
             return tr, pos, status, f"solve failed verification ({why})"
-    tr, pos, _, ver = min(options, key=lambda o: o[3].worst)
+    options.append((candidate, candidate_positions, PlanStatus.INFEASIBLE, failed))
+    tr, pos, _, ver = min(options, key=lambda o: (-o[3].first_unsafe, o[3].worst))
     return (
         tr,
         pos,
