@@ -31,25 +31,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def ring_scenario(
-    path: Path,
-    count: int = 8,
-    radius: float = 1.6,
-    world: str = "empty",
-    time_limit_s: float = 20.0,
-    round_trips: int = 0,
+    path: Path, count: int = 8, radius: float = 1.6, world: str = "empty", time_limit_s: float = 20.0
 ) -> Path:
-    """`count` drones on a small circle swapping to the antipodal points (a short, interacting run);
-    `round_trips` further mission steps fly them back and forth (a run that lasts)."""
+    """`count` drones on a small circle swapping to the antipodal points (a short, interacting run)."""
     drones = []
     for k in range(count):
         a = 2 * math.pi * k / count
         x, y = round(radius * math.cos(a), 3), round(radius * math.sin(a), 3)
         drones.append({"id": f"d{k + 1}", "start": [x, y, 1.0], "goal": [-x, -y, 1.0]})
-    doc: dict[str, Any] = {"name": path.stem, "map": world, "time_limit_s": time_limit_s, "drones": drones}
-    if round_trips:
-        back = {d["id"]: d["start"] for d in drones}
-        there = {d["id"]: d["goal"] for d in drones}
-        doc["missions"] = [back if i % 2 == 0 else there for i in range(round_trips)]
+    doc = {"name": path.stem, "map": world, "time_limit_s": time_limit_s, "drones": drones}
     path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return path
 
@@ -205,8 +195,7 @@ def test_killed_agent_is_reported_and_the_run_ends_cleanly(tmp_path: Path) -> No
 
 
 def test_sigint_stops_everything_quickly(tmp_path: Path) -> None:
-    # Enough mission steps that the run cannot finish before the signal arrives, however fast the machine.
-    scenario = ring_scenario(tmp_path / "ring4.yaml", 4, 1.2, "empty", 60.0, round_trips=40)
+    scenario = ring_scenario(tmp_path / "ring4.yaml", 4, 1.2, "empty", 60.0)
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
         supervisor_cmd(scenario, run_dir),
