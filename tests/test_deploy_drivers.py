@@ -174,7 +174,8 @@ def test_crazyflie_flight_over_crtp(cf) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(VehicleError, match="int16"):
         v.send_setpoint(Setpoint.hold(np.array([40.0, 0.0, 1.0])))
     v.land(2.0, 1.0)
-    assert wait(v.is_landed, 8.0) and not fake.airborne and not fake.crashed
+    # the bridge sees "landed" from the estimate a moment before the fake clears its airborne flag
+    assert wait(lambda: v.is_landed() and not fake.airborne, 8.0) and not fake.crashed
 
 
 def test_crazyflie_position_setpoint_yaw_in_degrees(cf) -> None:  # type: ignore[no-untyped-def]
