@@ -301,6 +301,63 @@ class GridWorld:
             total += 2 * self._occ_centres.nbytes  # centres and (about) the tree
         return total
 
+    # ------------------------------------------------------------------ precomputed tables
+
+    def precompute(self, radii: Sequence[float] = ()) -> None:
+        """Build now what is otherwise built lazily: the distance tables and, per radius, the inflated grid
+        and the ray-cast skip table. (These are the only tables that need scipy; see `export_tables`.)"""
+        if not self._empty:
+            self._distance_tables()
+        for r in radii:
+            self._ray_field(float(r))
+
+    def export_tables(self) -> dict[str, NDArray[Any]]:
+        """The tables built so far, as plain arrays (for a world file): ``corner_sq``, and per radius i
+        ``radius_i``, ``pad_i``, ``blocked_i`` (bit-packed) and ``skip_i``. `import_tables` restores them, so
+        a process that loads them answers every query bit-identically without importing scipy."""
+        out: dict[str, NDArray[Any]] = {}
+        if self._dist_tables is not None:
+            out["corner_sq"] = np.asarray(self._dist_tables.corner_sq)
+        for i, (key, field) in enumerate(sorted(self._ray_cache.items())):
+            blocked, pad = self._inflated_cache[key]
+            out[f"radius_{i}"] = np.array(key, dtype=np.float64)
+            out[f"pad_{i}"] = np.array(pad, dtype=np.int64)
+            out[f"blocked_{i}"] = np.packbits(blocked, axis=None)
+            out[f"skip_{i}"] = np.asarray(field.skip)
+        return out
+
+    def import_tables(self, tables: Any) -> None:
+        """Restore tables written by `export_tables` (any mapping of name -> array, e.g. an open npz).
+
+        ValueError when a table does not fit this grid (wrong size or dtype)."""
+        nx, ny, nz = self.shape
+        if "corner_sq" in tables:
+            corner = np.asarray(tables["corner_sq"])
+            if corner.dtype != np.uint16 or corner.shape != ((nx + 1) * (ny + 1) * (nz + 1),):
+                raise ValueError(f"corner_sq table does not fit a {self.shape} grid")
+            self._dist_tables = self._corner_tables(corner)
+        i = 0
+        while f"radius_{i}" in tables:
+            key = round(float(tables[f"radius_{i}"]), RADIUS_KEY_DECIMALS)
+            pad = int(tables[f"pad_{i}"])
+            shape = (nx + 2 * pad, ny + 2 * pad, nz + 2 * pad)
+            size = shape[0] * shape[1] * shape[2]
+            packed = np.asarray(tables[f"blocked_{i}"])
+            skip = np.asarray(tables[f"skip_{i}"])
+            if not (0 < pad < max(shape)) or packed.dtype != np.uint8 or packed.size != -(-size // 8):
+                raise ValueError(f"inflated grid {i} (radius {key}) does not fit a {self.shape} grid")
+            if skip.dtype != np.uint8 or skip.shape != (size,):
+                raise ValueError(f"skip table {i} (radius {key}) does not fit a {self.shape} grid")
+            blocked = np.unpackbits(packed, count=size).reshape(shape).astype(bool)
+            if not np.array_equal(blocked.ravel(), skip == 0):
+                raise ValueError(f"skip table {i} (radius {key}) disagrees with its inflated grid")
+            blocked.setflags(write=False)
+            skip = skip.copy()
+            skip.setflags(write=False)
+            self._inflated_cache[key] = (blocked, pad)
+            self._ray_cache[key] = self._make_ray_field(skip, shape, pad)
+            i += 1
+
     # ------------------------------------------------------------------ point queries
 
     def occupied_at(self, points: ArrayLike) -> NDArray[np.bool_]:
@@ -377,12 +434,15 @@ class GridWorld:
                             e2[1 - sx : 2 - sx + nx, 1 - sy : 2 - sy + ny, 1 - sz : 2 - sz + nz],
                             out=corner,
                         )
-            corner_sq = corner.astype(np.uint16).ravel()
-            corner_sq.setflags(write=False)
-            cs = np.array([(ny + 1) * (nz + 1), nz + 1, 1], dtype=np.intp)
-            bits = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.intp)
-            self._dist_tables = _DistanceTables(corner_sq, (bits @ cs)[:, None], cs.astype(np.float64))
+            self._dist_tables = self._corner_tables(corner.astype(np.uint16).ravel())
         return self._dist_tables
+
+    def _corner_tables(self, corner_sq: NDArray[np.uint16]) -> _DistanceTables:
+        _, ny, nz = self.shape
+        corner_sq.setflags(write=False)
+        cs = np.array([(ny + 1) * (nz + 1), nz + 1, 1], dtype=np.intp)
+        bits = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.intp)
+        return _DistanceTables(corner_sq, (bits @ cs)[:, None], cs.astype(np.float64))
 
     def _exact_near(self, p: Array, thr: float) -> Array:
         """Exact D(p) where it is below `thr`; `thr` (a lower bound) where it is not."""
@@ -520,14 +580,16 @@ class GridWorld:
             skip[blocked] = 0
         else:
             skip = np.full(blocked.shape, MAX_SKIP_STEPS + 1, dtype=np.uint8)
-        shape = blocked.shape
         flat = skip.ravel()
         flat.setflags(write=False)
-        strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.float64)
-        top = (np.asarray(shape, dtype=np.float64) - 1.0)[:, None, None]
-        field = _RayField(flat, strides, top, pad - self._origin * self._inv_res)
+        field = self._make_ray_field(flat, blocked.shape, pad)
         self._ray_cache[key] = field
         return field
+
+    def _make_ray_field(self, flat_skip: NDArray[np.uint8], shape: tuple[int, ...], pad: int) -> _RayField:
+        strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.float64)
+        top = (np.asarray(shape, dtype=np.float64) - 1.0)[:, None, None]
+        return _RayField(flat_skip, strides, top, pad - self._origin * self._inv_res)
 
     def clearance(
         self, origin: ArrayLike, directions: ArrayLike, max_range: ArrayLike | float, radius: float

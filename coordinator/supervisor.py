@@ -384,7 +384,9 @@ class Supervisor:
     def _prepare_run_dir(self) -> tuple[Path, Path]:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        world_file = save_world(self.scenario.world, self.run_dir / "world.npz")
+        world_file = save_world(
+            self.scenario.world, self.run_dir / "world.npz", radii=(self.scenario.planner.clearance_radius,)
+        )
         planner_file = self.run_dir / "planner.json"
         planner_file.write_text(json.dumps(self.scenario.planner.to_dict(), indent=2), encoding="utf-8")
         self.timeline["world_file_s"] = time.perf_counter() - t0
