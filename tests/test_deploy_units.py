@@ -205,3 +205,20 @@ def test_acl_config_shape() -> None:
     assert acl["rules"][0]["key_exprs"] == ["swarmx/**"]  # type: ignore[index]
     with pytest.raises(ValueError, match="at least one member"):
         acl_config("swarmx", [])
+
+
+# ---------------------------------------------------------------- fake vehicles' dynamics
+def test_fake_dynamics_follow_a_setpoint_and_stop_at_the_floor() -> None:
+    import numpy as np
+    from fakes.dynamics import SIM_HZ, follow_setpoint, stop_at_floor
+
+    p, v = np.zeros(3), np.zeros(3)
+    target = np.array([1.0, -0.5, 1.2])
+    for _ in range(int(3 * SIM_HZ)):
+        follow_setpoint(p, v, target, np.zeros(3), np.zeros(3), 1.0 / SIM_HZ)
+    assert np.linalg.norm(p - target) < 1e-3 and np.linalg.norm(v) < 1e-2
+    for up in (1.0, -1.0):  # ENU (fake Crazyflie) and NED (fake MAVLink vehicle)
+        p, v = np.array([0.0, 0.0, -0.1 * up]), np.array([0.0, 0.0, -2.0 * up])
+        assert stop_at_floor(p, v, up) and p[2] == 0.0 and v[2] == 0.0
+        p, v = np.array([0.0, 0.0, 0.5 * up]), np.array([0.0, 0.0, -1.0 * up])
+        assert not stop_at_floor(p, v, up) and v[2] == -1.0 * up

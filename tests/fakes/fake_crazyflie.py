@@ -20,8 +20,9 @@ port               what the fake does
 0x3 COMMANDER      RPYT with thrust 0 (cflib's close_link) -> motors off
 =================  ==========================================================================================
 
-Dynamics: ``a = a_ff + kp (p_sp - p) + kd (v_sp - v)``, clipped, at 200 Hz; the low-level commander times
-out as in the firmware: no setpoint for 2 s while low-level setpoints are in control -> motors cut (it falls).
+Dynamics: those of ``dynamics.py`` (shared with the fake MAVLink vehicle), in ENU; the low-level commander
+times out as in the firmware: no setpoint for 2 s while low-level setpoints are in control -> motors cut (it
+falls).
 
 Behaviours: ``normal``, ``silent`` (never answers), ``garbage`` (answers every packet with random bytes),
 ``dropout:T`` (silent T s after take-off), ``dropout_moved:D`` (silent once D m from where it took off).
@@ -39,9 +40,12 @@ import time
 
 import numpy as np
 
+try:
+    from .dynamics import SIM_HZ, follow_setpoint, stop_at_floor
+except ImportError:  # run as a script: python tests/fakes/fake_crazyflie.py
+    from dynamics import SIM_HZ, follow_setpoint, stop_at_floor  # type: ignore[no-redef]
+
 PROTOCOL_VERSION = 12
-SIM_HZ = 200.0
-KP, KD, A_MAX = 25.0, 10.0, 12.0
 LOWLEVEL_TIMEOUT_S = 2.0
 
 P_CONSOLE, P_PARAM, P_COMMANDER, P_MEM, P_LOG, P_GENERIC, P_HL, P_SUPERVISOR, P_PLATFORM, P_LINK = (
@@ -420,15 +424,8 @@ class FakeCrazyflie:
             if self.p[2] > 0.0:  # falling
                 self.p[2] = max(self.p[2] - 2.0 * h, 0.0)
             return
-        a = self.a_sp + KP * (self.p_sp - self.p) + KD * (self.v_sp - self.v)
-        n = float(np.linalg.norm(a))
-        if n > A_MAX:
-            a *= A_MAX / n
-        self.v += h * a
-        self.p += h * self.v
-        if self.p[2] < 0.0:
-            self.p[2] = 0.0
-            self.v[2] = max(self.v[2], 0.0)
+        follow_setpoint(self.p, self.v, self.p_sp, self.v_sp, self.a_sp, h)
+        stop_at_floor(self.p, self.v, up=1.0)
 
 
 def main() -> None:

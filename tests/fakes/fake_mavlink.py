@@ -4,7 +4,7 @@ It binds ``127.0.0.1:PORT`` (the bridge connects with ``udpout:127.0.0.1:PORT``)
 last. It sends HEARTBEAT at 1 Hz (ArduPilot copter, armed flag in ``base_mode``), LOCAL_POSITION_NED at 50 Hz
 and EXTENDED_SYS_STATE (landed state) at 5 Hz; answers COMMAND_LONG DO_SET_MODE / COMPONENT_ARM_DISARM /
 NAV_TAKEOFF / NAV_LAND with COMMAND_ACK; follows SET_POSITION_TARGET_LOCAL_NED (type_mask honoured) with
-second-order dynamics: ``a = a_ff + kp (p_sp - p) + kd (v_sp - v)``, clipped, integrated at 200 Hz.
+the second-order dynamics of ``dynamics.py`` (shared with the fake Crazyflie), in NED.
 
 Behaviours for fault tests: ``normal``; ``silent`` (never answers); ``garbage`` (answers with random bytes and
 corrupted frames, never a valid message); ``dropout:T`` (goes silent T s after take-off);
@@ -27,9 +27,12 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-SIM_HZ = 200.0
+try:
+    from .dynamics import SIM_HZ, follow_setpoint, stop_at_floor
+except ImportError:  # run as a script: python tests/fakes/fake_mavlink.py
+    from dynamics import SIM_HZ, follow_setpoint, stop_at_floor  # type: ignore[no-redef]
+
 POS_HZ = 50.0
-KP, KD, A_MAX = 25.0, 10.0, 12.0
 CLIMB_MPS, LAND_MPS = 0.6, 0.5
 
 
@@ -246,15 +249,8 @@ class FakeMavlinkVehicle:
         if self.landing:
             self.p_sp[2] = min(self.p_sp[2] + LAND_MPS * h, 0.0)
             self.v_sp = np.array([0.0, 0.0, LAND_MPS if self.p_sp[2] < 0.0 else 0.0])
-        a = self.a_sp + KP * (self.p_sp - self.p) + KD * (self.v_sp - self.v)
-        n = float(np.linalg.norm(a))
-        if n > A_MAX:
-            a *= A_MAX / n
-        self.v += h * a
-        self.p += h * self.v
-        if self.p[2] > 0.0:  # the ground (NED z down: z > 0 is below the origin)
-            self.p[2] = 0.0
-            self.v[2] = min(self.v[2], 0.0)
+        follow_setpoint(self.p, self.v, self.p_sp, self.v_sp, self.a_sp, h)
+        if stop_at_floor(self.p, self.v, up=-1.0):  # NED z down: z > 0 is below the origin
             if self.landing:
                 self.airborne = False
                 self.landing = False
