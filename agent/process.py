@@ -102,16 +102,19 @@ from agent.process_cli import (
 from transport.config import ZenohMode, config_from_args
 from transport.faults import FaultInjector, LinkFaults, parse_link_spec
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, plan_key, state_key, wildcard
+from transport.process import close_or_exit, setup_logging
+from transport.process import close_with_watchdog as close_with_watchdog  # re-exported (coordinator.recorder)
 from transport.rx import Received, Receiver, sim_time_of
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
 from transport.session import (
     LivelinessWatcher,
     MsgPublisher,
     PresenceEvent,
-    close_session,
     declare_alive,
+    drain,
     open_with_retry,
     subscribe,
+    subscribe_queue,
 )
 
 if TYPE_CHECKING:  # the planner stack (scipy) is imported only once the process is alive
@@ -129,6 +132,7 @@ EXIT_NO_ROUTER = 4  # could not open the zenoh session
 DEFAULT_CONNECT_RETRY_S = 10.0
 CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
 POLL_S = 0.2  # how often a blocked main loop wakes to check the stop flag
+PLAN_POLL_S = 0.001  # while inputs are incomplete: how often the plan queue is looked at again
 SIM_SOURCE = "sim"
 GOAL_SENDERS = ("coordinator", "sim")  # who may publish goals (the supervisor, or a standalone sim)
 TRACK_TOL_M = 0.05  # realtime: the drone tracks its previous plan when within this of it ...
@@ -207,14 +211,6 @@ def reliable_publisher(session: zenoh.Session, key: str, sender: str) -> MsgPubl
     served within ~1 ms -- common with 2 cores busy planning for 50 processes. Lockstep needs every clock,
     state and plan, so every swarmx runtime publisher uses BLOCK (the router honours it per message)."""
     return MsgPublisher(session, key, sender, congestion_control=zenoh.CongestionControl.BLOCK)
-
-
-def close_with_watchdog(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
-    """Close ``session`` on a helper thread; returns False if it did not finish within ``timeout_s``."""
-    t = threading.Thread(target=close_session, args=(session,), name="zenoh-close", daemon=True)
-    t.start()
-    t.join(timeout_s)
-    return not t.is_alive()
 
 
 class StopFlag:
@@ -316,8 +312,9 @@ class Agent:
             allowed=None if opts.peers is None else set(opts.peers) - {self.id},
             queue_len=0,
             name=f"{self.id}/plans",
-            on_accept=lambda r: put(("plan", r)),
-            on_arrival=(lambda r: put(("arrived", r))) if self.fault_injector is not None else None,
+            # Plans are drained from their zenoh queue on the main thread (`_drain_plans`): these run there.
+            on_accept=lambda r: self._handle("plan", r),
+            on_arrival=(lambda r: self._handle("arrived", r)) if self.fault_injector is not None else None,
             faults=self.fault_injector,
             fault_time=sim_time_of if lockstep else None,
         )
@@ -333,9 +330,9 @@ class Agent:
             subscribe(session, clock_key(sw), self.clock_rx.on_sample),
             subscribe(session, state_key(sw, self.id), self.state_rx.on_sample),
             subscribe(session, goal_key(sw, self.id), self.goal_rx.on_sample),
-            subscribe(session, wildcard("plan", sw), self.plan_rx.on_sample, remote_only=True),
             subscribe(session, event_key(sw, SIM_SOURCE), self.event_rx.on_sample),
         ]
+        self._plan_sub = subscribe_queue(session, wildcard("plan", sw), remote_only=True)
         self.presence = LivelinessWatcher(session, sw, on_change=lambda ev: put(("alive", ev)))
         self.plan_pub = reliable_publisher(session, plan_key(sw, self.id), self.id)
         self.event_pub = reliable_publisher(session, event_key(sw, self.id), self.id)
@@ -411,13 +408,19 @@ class Agent:
                 info.lost = True
                 self.plan_rx.forget(pe.id)
 
+    def _drain_plans(self) -> int:
+        """Validate and take in every neighbour plan waiting in the plan subscriber's queue (main thread)."""
+        return drain(self._plan_sub, self.plan_rx.on_sample)
+
     def _next(self, timeout: float) -> bool:
-        """Handle inbox items: block up to ``timeout`` for the first, then take whatever else is queued.
-        Returns False when woken by the stop flag or nothing came."""
+        """Take in queued plans, then handle inbox items: block up to ``timeout`` for the first, then take
+        whatever else is queued. Returns False when woken by the stop flag or nothing came (plans taken in
+        count as something)."""
+        got = self._drain_plans() > 0
         try:
-            kind, item = self.inbox.get(timeout=max(0.0, timeout))
+            kind, item = self.inbox.get(timeout=max(0.0, timeout) if not got else 0.0)
         except queue.Empty:
-            return False
+            return got
         if kind == "stop":
             return False
         self._handle(kind, item)
@@ -437,6 +440,7 @@ class Agent:
         deadline = time.monotonic() + timeout_s
         while True:
             if poll_time is not None and self.fault_injector is not None:
+                self._drain_plans()
                 self.plan_rx.poll(poll_time)
             if ready():
                 return True
@@ -445,7 +449,8 @@ class Agent:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return False
-            self._next(min(remaining, POLL_S))
+            # Plans do not wake the inbox (they wait in zenoh's queue): look again every PLAN_POLL_S.
+            self._next(min(remaining, PLAN_POLL_S))
 
     def event(self, kind: str, t: float | None = None, **data: Any) -> None:
         try:
@@ -729,6 +734,7 @@ class Agent:
             now = time.monotonic()
             nd = None
             if self.fault_injector is not None:
+                self._drain_plans()
                 self.plan_rx.poll(now)
                 nd = self.fault_injector.next_due()
             remaining = until_mono - now
@@ -758,6 +764,7 @@ class Agent:
 
         assert self.core is not None and self.params is not None
         w0 = time.perf_counter()
+        self._drain_plans()
         clk = self.pending_clock
         step = clk.mission_step if clk is not None and clk.mission_step is not None else self.mission_step
         if step != self.mission_step and step in self.goals:
@@ -864,7 +871,7 @@ class Agent:
                 closer()
             except Exception:
                 pass
-        for sub in self._subs:
+        for sub in [*self._subs, self._plan_sub]:
             try:
                 sub.undeclare()
             except Exception:
@@ -909,10 +916,7 @@ def run_agent(opts: AgentOptions, config: zenoh.Config, world_source: WorldSourc
                 signal.signal(sig, signal.SIG_IGN)
         if agent is not None:
             agent.close()
-        if not close_with_watchdog(session):
-            log.warning("zenoh session did not close within %.0f s; exiting anyway", CLOSE_TIMEOUT_S)
-            logging.shutdown()
-            os._exit(code)
+        close_or_exit(session, code, CLOSE_TIMEOUT_S)
     return code
 
 
@@ -956,16 +960,6 @@ def world_from_files(world_file: str | Path, planner_file: str | Path | None) ->
         return load_world(world_file), params
 
     return load
-
-
-def setup_logging(drone_id: str, level: str = "INFO") -> None:
-    logging.basicConfig(
-        level=getattr(logging, str(level).upper(), logging.INFO),
-        format=f"%(asctime)s.%(msecs)03d %(levelname)s [{drone_id}] %(name)s: %(message)s",
-        datefmt="%H:%M:%S",
-        stream=sys.stderr,
-        force=True,
-    )
 
 
 def agent_main(

@@ -26,12 +26,18 @@ import numpy as np
 
 from agent.errors import MapError
 from agent.gridworld import GridWorld
+from agent.params import PlannerParams
 from agent.world import World
 
 FORMAT = "swarmx-world"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 TABLE_PREFIX = "table_"
+
+
+def planner_radii(params: PlannerParams) -> tuple[float, ...]:
+    """Every radius the planner casts rays with: its clearance radius, then the smaller recovery radii."""
+    return (params.clearance_radius, *params.recovery_radii)
 
 
 def save_world(world: World, path: str | Path, radii: Sequence[float] = ()) -> Path:

@@ -59,7 +59,7 @@ from typing import Any
 import zenoh
 
 from agent.process import ClockMode, reliable_publisher
-from agent.worldfile import save_world
+from agent.worldfile import planner_radii, save_world
 from coordinator.supervisor_cli import (
     DEFAULT_ALIVE_TIMEOUT_S,
     DEFAULT_DEADLINE_S,
@@ -384,9 +384,10 @@ class Supervisor:
     def _prepare_run_dir(self) -> tuple[Path, Path]:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        world_file = save_world(
-            self.scenario.world, self.run_dir / "world.npz", radii=(self.scenario.planner.clearance_radius,)
-        )
+        # The tables of every radius the planner casts rays with travel in the world file, so no agent
+        # builds one (nor imports scipy to do it).
+        radii = planner_radii(self.scenario.planner)
+        world_file = save_world(self.scenario.world, self.run_dir / "world.npz", radii=radii)
         planner_file = self.run_dir / "planner.json"
         planner_file.write_text(json.dumps(self.scenario.planner.to_dict(), indent=2), encoding="utf-8")
         self.timeline["world_file_s"] = time.perf_counter() - t0

@@ -25,7 +25,9 @@ from transport.session import (
     host_router,
     open_session,
     open_with_retry,
+    drain,
     subscribe,
+    subscribe_queue,
 )
 
 SW = "swt"
@@ -79,6 +81,31 @@ def test_publish_receive_and_liveliness_in_process(router_port: int, mode: str) 
             ev = [watcher.events.get(timeout=2.0) for _ in range(2)]
             assert [(e.id, e.alive) for e in ev] == [("cf1", True), ("cf1", False)]
             assert watcher.alive() == set()
+        sub.undeclare()
+
+
+def test_queue_subscriber_holds_samples_until_drained_in_order(router_port: int) -> None:
+    with open_session(client_config(router_port)) as a, open_session(client_config(router_port)) as b:
+        rx = Receiver(PlanMsg, swarm=SW)
+        sub = subscribe_queue(b, wildcard(Kind.PLAN, SW), capacity=16)
+        pub = MsgPublisher(a, plan_key(SW, "cf1"), "cf1")
+        time.sleep(0.1)  # subscription propagation
+        assert drain(sub, rx.on_sample) == 0  # nothing yet, and it does not block
+        sent = [pub.publish(PlanMsg, coeffs=np.full((11, 3), i), t0=0.1 * i, horizon=3.0) for i in range(10)]
+        a.put(plan_key(SW, "cf1"), b"\xc1")  # junk: rejected and counted on the draining thread
+        deadline = time.monotonic() + 3.0
+        taken = 0
+        while taken < 11 and time.monotonic() < deadline:
+            taken += drain(sub, rx.on_sample, limit=4)  # limit: at most 4 per call
+            time.sleep(0.01)
+        assert taken == 11
+        assert [g.msg for g in rx.drain()] == sent
+        assert rx.stats().rejected == {"not_msgpack": 1}
+        # Not drained for more than its capacity: the oldest go, the newest 16 are kept, in order.
+        more = [pub.publish(PlanMsg, coeffs=np.full((11, 3), i), t0=1.0 + i, horizon=3.0) for i in range(40)]
+        time.sleep(0.5)
+        assert drain(sub, rx.on_sample) == 16
+        assert [g.msg for g in rx.drain()] == more[-16:]
         sub.undeclare()
 
 

@@ -19,7 +19,7 @@ from agent.errors import MapError
 from agent.gridworld import GridWorld
 from agent.params import PlannerParams
 from agent.world import Box
-from agent.worldfile import load_world, save_world
+from agent.worldfile import load_world, planner_radii, save_world
 
 REPO = Path(__file__).resolve().parents[1]
 RADIUS = PlannerParams().clearance_radius
@@ -41,7 +41,7 @@ def _queries(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def test_saved_world_with_tables_answers_bit_identically(tmp_path: Path) -> None:
     original = _world()
-    path = save_world(_world(), tmp_path / "w.npz", radii=(RADIUS,))
+    path = save_world(_world(), tmp_path / "w.npz", radii=planner_radii(PlannerParams()))
     with np.load(path) as z:
         assert any(k.startswith("table_skip_") for k in z.files), "the ray-cast table was not written"
     loaded = load_world(path)
@@ -60,16 +60,19 @@ def test_saved_world_with_tables_answers_bit_identically(tmp_path: Path) -> None
 
 
 def test_agent_planning_from_a_world_file_never_imports_scipy(tmp_path: Path) -> None:
-    path = save_world(_world(), tmp_path / "w.npz", radii=(RADIUS,))
+    path = save_world(_world(), tmp_path / "w.npz", radii=planner_radii(PlannerParams()))
     script = textwrap.dedent(
         f"""
         import sys
         import numpy as np
-        from agent.worldfile import load_world
+        from agent.worldfile import load_world, planner_radii
         from agent.core import AgentCore
         from agent.params import PlannerParams
         from agent.types import DroneState
-        core = AgentCore("cf1", load_world({str(path)!r}), PlannerParams())
+        world = load_world({str(path)!r})
+        for r in planner_radii(PlannerParams()):  # the recovery radii too
+            world.clearance([0.0, 0.0, 1.0], np.eye(3), 2.0, r)
+        core = AgentCore("cf1", world, PlannerParams())
         core.set_goal([2.0, 2.0, 1.0])
         core.check_start([-2.5, -2.5, 1.0])
         state = DroneState(t=0.0, p=np.array([-2.5, -2.5, 1.0]), v=np.zeros(3), a=np.zeros(3))
@@ -109,7 +112,7 @@ def test_version_1_world_file_still_loads(tmp_path: Path) -> None:
 
 
 def test_world_file_with_a_table_that_does_not_fit_is_a_map_error(tmp_path: Path) -> None:
-    path = save_world(_world(), tmp_path / "w.npz", radii=(RADIUS,))
+    path = save_world(_world(), tmp_path / "w.npz", radii=planner_radii(PlannerParams()))
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     arrays["table_skip_0"] = arrays["table_skip_0"][:-10]
@@ -125,7 +128,7 @@ def test_world_file_with_a_table_that_does_not_fit_is_a_map_error(tmp_path: Path
 
 
 def test_truncated_world_file_is_a_map_error(tmp_path: Path) -> None:
-    path = save_world(_world(), tmp_path / "w.npz", radii=(RADIUS,))
+    path = save_world(_world(), tmp_path / "w.npz", radii=planner_radii(PlannerParams()))
     data = path.read_bytes()
     cut = tmp_path / "cut.npz"
     cut.write_bytes(data[: len(data) // 2])

@@ -210,6 +210,40 @@ class MsgPublisher:
 
 def subscribe(session: zenoh.Session, key_expr: str, callback: Callable[[zenoh.Sample], Any],
               remote_only: bool = False) -> zenoh.Subscriber[None]:
-    """Declare a callback subscriber (``remote_only``: skip this session's own publications)."""
+    """Declare a callback subscriber (``remote_only``: skip this session's own publications).
+
+    zenoh-python runs each callback subscriber's callback on a Python thread of its own, fed by a channel
+    from zenoh's network threads: every sample costs a thread hop and a GIL hand-over. Fine for a few
+    messages per tick; for the many-per-tick stream of neighbour plans use `subscribe_queue`."""
     origin = zenoh.Locality.REMOTE if remote_only else None
     return session.declare_subscriber(key_expr, callback, allowed_origin=origin)
+
+
+DEFAULT_QUEUE_CAPACITY = 8192  # samples held for a queue subscriber (~160 lockstep ticks of 50 neighbours)
+
+
+def subscribe_queue(session: zenoh.Session, key_expr: str, capacity: int = DEFAULT_QUEUE_CAPACITY,
+                    remote_only: bool = False) -> zenoh.Subscriber[Any]:
+    """Declare a subscriber whose samples wait in a bounded queue inside zenoh until the owner takes them
+    with `drain` -- no Python thread, no GIL hand-over per sample, so a process receiving hundreds of
+    messages a second spends its CPU on them only when (and on the thread where) it uses them.
+
+    The queue is a ring: when the owner does not drain it for ``capacity`` samples, the oldest go (a
+    blocking FIFO would instead stall zenoh's network thread and with it every other subscription)."""
+    origin = zenoh.Locality.REMOTE if remote_only else None
+    handler: zenoh.handlers.RingChannel[zenoh.Sample] = zenoh.handlers.RingChannel(int(capacity))
+    return session.declare_subscriber(key_expr, handler, allowed_origin=origin)
+
+
+def drain(subscriber: zenoh.Subscriber[Any], handle: Callable[[zenoh.Sample], Any],
+          limit: int | None = None) -> int:
+    """Hand every queued sample of a `subscribe_queue` subscriber to ``handle`` (on the calling thread);
+    returns how many (at most ``limit``). Never blocks."""
+    n = 0
+    while limit is None or n < limit:
+        sample = subscriber.try_recv()
+        if sample is None:
+            break
+        handle(sample)
+        n += 1
+    return n
