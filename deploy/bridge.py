@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import os
 import queue
 import signal
 import sys
@@ -58,7 +57,6 @@ import zenoh
 from agent.process import (
     ClockMode,
     StopFlag,
-    close_with_watchdog,
     reliable_publisher,
     set_parent_death_signal,
 )
@@ -72,6 +70,7 @@ from sim.results import build_results, write_results
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from transport.config import ZenohMode, config_from_args
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, state_key, wildcard
+from transport.process import close_or_exit, setup_logging
 from transport.rx import Received, Receiver
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
 from transport.session import MsgPublisher, declare_alive, open_with_retry, subscribe
@@ -841,9 +840,7 @@ def run_bridge(
                 signal.signal(sig, signal.SIG_IGN)
         if proc is not None:
             proc.close()
-        if not close_with_watchdog(session):
-            logging.shutdown()
-            os._exit(code)
+        close_or_exit(session, code)
     return code
 
 
@@ -851,15 +848,7 @@ def run_bridge(
 
 
 def bridge_main(ns: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=getattr(logging, str(ns.log_level).upper(), logging.INFO),
-        format="%(asctime)s.%(msecs)03d %(levelname)s [bridge] %(name)s: %(message)s",
-        datefmt="%H:%M:%S",
-        stream=sys.stderr,
-        force=True,
-    )
-    for noisy in ("cflib", "pymavlink"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
+    setup_logging("bridge", ns.log_level, quiet=("cflib", "pymavlink"))
     try:
         backend = Backend(ns.backend)
         scenario = load_scenario(ns.scenario, drones=ns.drones, seed=ns.seed)

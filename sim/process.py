@@ -44,7 +44,6 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
 import queue
 import signal
 import sys
@@ -60,7 +59,6 @@ import zenoh
 from agent.process import (
     ClockMode,
     StopFlag,
-    close_with_watchdog,
     reliable_publisher,
     set_parent_death_signal,
 )
@@ -73,6 +71,7 @@ from sim.results import build_results, write_results
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from transport.config import ZenohMode, config_from_args
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, state_key, wildcard
+from transport.process import close_or_exit, setup_logging
 from transport.rx import Received, Receiver
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
 from transport.session import (
@@ -566,9 +565,7 @@ def run_sim(scenario: Scenario, opts: SimOptions, config: zenoh.Config) -> int:
     finally:
         if proc is not None:
             proc.close()
-        if not close_with_watchdog(session):
-            logging.shutdown()
-            os._exit(code)
+        close_or_exit(session, code)
     return code
 
 
@@ -576,13 +573,7 @@ def run_sim(scenario: Scenario, opts: SimOptions, config: zenoh.Config) -> int:
 
 
 def sim_main(ns: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=getattr(logging, str(ns.log_level).upper(), logging.INFO),
-        format="%(asctime)s.%(msecs)03d %(levelname)s [sim] %(name)s: %(message)s",
-        datefmt="%H:%M:%S",
-        stream=sys.stderr,
-        force=True,
-    )
+    setup_logging("sim", ns.log_level)
     try:
         scenario = load_scenario(ns.scenario, drones=ns.drones, seed=ns.seed)
         if ns.time_limit is not None:

@@ -1,0 +1,51 @@
+"""What every swarmx process (agent, sim, bridge) does the same way around its zenoh session: logging with the
+process's role or drone id in every record, and a shutdown that cannot hang (the session is closed on a helper
+thread; if zenoh does not finish in time the process logs it and exits with its status regardless).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import threading
+from collections.abc import Iterable
+
+import zenoh
+
+from transport.session import close_session
+
+CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
+
+log = logging.getLogger("swarmx.process")
+
+
+def setup_logging(role: str, level: str = "INFO", quiet: Iterable[str] = ()) -> None:
+    """Records ``HH:MM:SS.mmm LEVEL [role] logger: message`` on stderr at ``level`` (a name, case-free);
+    the loggers in ``quiet`` (chatty libraries) only from WARNING."""
+    logging.basicConfig(
+        level=getattr(logging, str(level).upper(), logging.INFO),
+        format=f"%(asctime)s.%(msecs)03d %(levelname)s [{role}] %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+        force=True,
+    )
+    for name in quiet:
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def close_with_watchdog(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+    """Close ``session`` on a helper thread; returns False if it did not finish within ``timeout_s``."""
+    t = threading.Thread(target=close_session, args=(session,), name="zenoh-close", daemon=True)
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()
+
+
+def close_or_exit(session: zenoh.Session, code: int, timeout_s: float = CLOSE_TIMEOUT_S) -> None:
+    """The last step of a process: close ``session``; if that hangs beyond ``timeout_s``, flush the logs and
+    leave at once with exit status ``code`` (``os._exit``: zenoh's threads would keep the interpreter up)."""
+    if not close_with_watchdog(session, timeout_s):
+        log.warning("zenoh session did not close within %.0f s; exiting anyway", timeout_s)
+        logging.shutdown()
+        os._exit(code)
