@@ -6,7 +6,12 @@ bridge's ``traj.npz`` (measured positions per tick, always written by ``swarmx r
   segment that crosses the sphere (so a 13 Hz sim log and a 50 Hz bridge log are compared at the same place);
 * `path_deviation`: for every sample of one path, the distance to the other path's polyline (time-free: the
   backends fly the same manoeuvre at slightly different times);
-* `compare_runs`: both, per drone, with the fraction of samples within a tolerance.
+* `compare_runs`: both, per drone, with the fraction of samples within a tolerance. Either side may be either
+  log (`load_paths`), so two hardware runs can be compared as well: their agreement is the noise floor any
+  sim-vs-hardware comparison of the same scenario is bounded by.
+
+``python -m deploy.compare SCENARIO REFERENCE RUN...`` prints the comparison of each RUN (a run folder or its
+``plans.npz``/``traj.npz``) with REFERENCE.
 """
 
 from __future__ import annotations
@@ -55,6 +60,17 @@ def bridge_paths(traj_npz: str | Path) -> tuple[list[str], Array, Array]:
     return [str(x) for x in z["ids"]], np.asarray(z["t"]), np.asarray(z["p"])
 
 
+def load_paths(log: str | Path) -> tuple[list[str], Array, Array]:
+    """(ids, t, p) of either log: a sim plan log (``coeffs``) or a bridge trajectory log (``p``); a run
+    folder stands for the one it holds (``traj.npz`` first)."""
+    log = Path(log)
+    if log.is_dir():
+        log = log / "traj.npz" if (log / "traj.npz").is_file() else log / "plans.npz"
+    with np.load(log) as z:
+        is_plan_log = "coeffs" in z.files
+    return sim_paths(log) if is_plan_log else bridge_paths(log)
+
+
 def arrival_point(path: Array, goal: Array, radius: float) -> Array | None:
     """The first point where ``path`` (S, 3) enters the ball of ``radius`` around ``goal`` (None if never)."""
     d = np.linalg.norm(path - goal, axis=1)
@@ -96,9 +112,10 @@ def compare_runs(
     sim_plans: str | Path, bridge_traj: str | Path, goals: dict[str, Any], radius: float, tol_m: float = 0.15
 ) -> dict[str, Any]:
     """Per drone: arrival points of both runs and their distance; the bridge samples' deviation from the sim
-    path up to arrival (fraction within ``tol_m``). Only drones present in both runs."""
-    sids, _st, sp = sim_paths(sim_plans)
-    bids, _bt, bp = bridge_paths(bridge_traj)
+    path up to arrival (fraction within ``tol_m``). Only drones present in both runs. The arguments are the
+    reference run's log and the compared run's log, either kind (`load_paths`)."""
+    sids, _st, sp = load_paths(sim_plans)
+    bids, _bt, bp = load_paths(bridge_traj)
     out: dict[str, Any] = {"drones": {}, "tol_m": tol_m}
     dev_all = []
     arrival_d = []
@@ -135,3 +152,39 @@ def compare_runs(
 def _first_inside(path: Array, goal: Array, radius: float) -> int:
     inside = np.nonzero(np.linalg.norm(path - goal, axis=1) <= radius)[0]
     return int(inside[0]) if len(inside) else len(path) - 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from sim.checks import SafetyParams
+    from sim.scenario import load_scenario
+
+    ap = argparse.ArgumentParser(prog="python -m deploy.compare", description=__doc__.split("\n")[0])
+    ap.add_argument("scenario", help="the scenario file both runs flew (for the goals)")
+    ap.add_argument("reference", help="run folder, plans.npz or traj.npz")
+    ap.add_argument("runs", nargs="+", help="run folders, plans.npz or traj.npz files")
+    ap.add_argument("--tol", type=float, default=0.15, help="tolerance in m (default 0.15)")
+    ns = ap.parse_args(argv)
+    sc = load_scenario(ns.scenario)
+    goals = {d.id: d.goal for d in sc.drones}
+    for run in ns.runs:
+        c = compare_runs(ns.reference, run, goals, SafetyParams().arrival_radius, ns.tol)
+        per = {d: round(x["path_within_tol"], 3) for d, x in c["drones"].items()}
+        print(
+            json.dumps(
+                {
+                    "run": str(run),
+                    "path_samples": c["path_samples"],
+                    "path_within_tol": round(c["path_within_tol"], 3),
+                    "arrival_within_tol": c["arrival_within_tol"],
+                    "arrival_gap_max_m": c["arrival_gap_max_m"],
+                    "per_drone": per,
+                }
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

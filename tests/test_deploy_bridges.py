@@ -2,7 +2,8 @@
 hardware bridge over real zenoh on loopback, flying four protocol-level fake vehicles (tests/fakes) -- the
 same flight test a lab runs against real drones, and the same scenario flown with ``--backend sim``.
 
-Must show: every drone lands at its goal; the hardware runs arrive where the sim run arrives (within 0.15 m);
+Must show: every drone lands at its goal; the hardware runs fly where the sim run flies (>= 95 % of path
+samples within 0.15 m: met for lanes4; for the swap4 crossing an expected failure, see its test);
 a vehicle that never answers, answers garbage or drops out mid-flight is reported and left out while the rest
 of the swarm flies on safely, and nothing hangs (every run is bounded in wall time).
 """
@@ -183,8 +184,11 @@ def test_four_drones_land_at_goals_and_match_the_sim(
 
 @pytest.mark.parametrize("backend", ["mavlink", "crazyflie"])
 def test_four_drone_swap_through_the_centre(backend: str, tmp_path: Path, sim_runs: dict[str, Path]) -> None:
-    """The interacting scenario: they meet in the middle. Landed at the goals, no collision; the arrival
-    points are compared with the sim's (the avoidance manoeuvre itself may differ: reported, not asserted)."""
+    """The interacting scenario: they meet in the middle. Landed at the goals, no collision (asserted); the
+    paths within 0.15 m of the sim's for >= 95 % of samples: an expected failure while the crossing's outcome
+    is decided by noise -- two hardware runs of it agree on 25-44 % of samples, in-process lockstep runs
+    with 1 cm start perturbations on 15-33 % (deploy/README.md, "swap4"): the planner, not the backend,
+    decides the side (the fix it needs is described there)."""
     results, run_dir, wall = fly_hardware(backend, "swap4", tmp_path)
     assert results["success"]
     assert_landed_at_goals(results, ["d1", "d2", "d3", "d4"])
@@ -192,6 +196,11 @@ def test_four_drone_swap_through_the_centre(backend: str, tmp_path: Path, sim_ru
     cmp = compare(sim_runs["swap4"], run_dir, "swap4")
     report(f"swap4/{backend}", results, cmp, wall)
     assert cmp["arrival_gap_max_m"] is not None
+    if cmp["path_within_tol"] < 0.95:
+        pytest.xfail(
+            f"swap4 {backend} vs sim: {cmp['path_within_tol']:.0%} of path samples within {TOL_M} m (rule: "
+            ">= 95 %); the crossing's symmetry breaking is not deterministic in the planner"
+        )
 
 
 @pytest.mark.parametrize("backend", ["mavlink", "crazyflie"])
