@@ -300,3 +300,40 @@ def test_non_finite_state_rejected(bad: float, i: int) -> None:
     with pytest.raises(MessageError) as e:
         decode(msgpack.packb(env, use_bin_type=True))
     assert e.value.reason == "non_finite"
+
+
+def _decode_outcome(raw: bytes) -> tuple[str, object]:
+    try:
+        return "ok", decode(raw)
+    except MessageError as e:
+        return "rejected", e.reason
+
+
+@given(st.one_of(plan_msgs, state_msgs), st.data())
+@FUZZ
+def test_fast_decode_paths_agree_with_the_codecs(msg: Msg, data: st.DataObject) -> None:
+    """Plans and states decode through a fast path; it must accept and reject exactly what the codecs do."""
+    import transport.schema as schema
+
+    env = envelope(msg)
+    body = env["body"]
+    assert isinstance(body, dict)
+    for _ in range(data.draw(st.integers(0, 2))):  # zero, one or two body values replaced
+        key = data.draw(st.sampled_from(sorted(body)))
+        odd = st.sampled_from([0, 1, -1.0, 2**63, True, "ok", [3]])
+        body[key] = data.draw(st.one_of(msgpack_values, odd))
+    try:
+        raw = msgpack.packb(env, use_bin_type=True)
+    except (OverflowError, ValueError, TypeError):
+        return
+    fast = _decode_outcome(raw)
+    saved = dict(schema._FAST_BODY)
+    schema._FAST_BODY.clear()
+    try:
+        slow = _decode_outcome(raw)
+    finally:
+        schema._FAST_BODY.update(saved)
+    assert fast[0] == slow[0]
+    assert fast[1] == slow[1]
+    if fast[0] == "ok":
+        assert type(fast[1]) is type(slow[1])

@@ -22,10 +22,10 @@ from transport.session import (
     LivelinessWatcher,
     MsgPublisher,
     declare_alive,
+    drain,
     host_router,
     open_session,
     open_with_retry,
-    drain,
     subscribe,
     subscribe_queue,
 )

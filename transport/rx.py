@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 from transport.faults import FaultInjector
-from transport.keys import DEFAULT_SWARM, BadKey, Kind, parse_key
+from transport.keys import DEFAULT_SWARM, BadKey, Kind, ParsedKey, parse_key
 from transport.schema import (
     ClockMsg,
     EventMsg,
@@ -52,6 +52,7 @@ M = TypeVar("M", bound=Msg)
 log = logging.getLogger("swarmx.transport.rx")
 
 DEFAULT_QUEUE_LEN = 1024
+MAX_PARSED_KEYS = 4096  # valid keys remembered per receiver
 DEFAULT_LOG_EVERY_S = 5.0
 DEFAULT_MAX_FUTURE_S = 1.0  # allowed clock skew between hosts for the age check
 
@@ -170,6 +171,7 @@ class Receiver(Generic[M]):
         self._stats = RxStats()
         self._last_log: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
+        self._parsed: dict[str, ParsedKey] = {}  # keys seen and valid (a swarm has few): parse once
 
     # ------------------------------------------------------------------ configuration
     def set_allowed(self, allowed: Iterable[str] | None) -> None:
@@ -230,11 +232,15 @@ class Receiver(Generic[M]):
 
     def _check_stateless(self, key: str, payload: bytes, rx_mono: float,
                          rx_wall: float) -> Received[M] | None:
-        try:
-            parsed = parse_key(key, self.swarm)
-        except BadKey as exc:
-            self._reject("bad_key", str(exc))
-            return None
+        parsed = self._parsed.get(key)
+        if parsed is None:
+            try:
+                parsed = parse_key(key, self.swarm)
+            except BadKey as exc:
+                self._reject("bad_key", str(exc))
+                return None
+            if len(self._parsed) < MAX_PARSED_KEYS:  # bounded: forged keys cannot grow it without limit
+                self._parsed[key] = parsed
         if self.kind is not None and parsed.kind is not self.kind:
             self._reject("wrong_kind", f"{key} on a {self.kind.value} receiver")
             return None

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import re
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from enum import StrEnum
 from typing import Any, ClassVar, TypeVar
@@ -55,6 +55,8 @@ MAX_INT = 2**63 - 1
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
 _ENVELOPE_KEYS = frozenset({"v", "type", "sender", "seq", "stamp", "body"})
 _ARRAY_KEYS = frozenset({"shape", "data"})
+_WIRE_F8 = np.dtype("<f8")
+_NATIVE_IS_WIRE = np.dtype(np.float64) == _WIRE_F8  # little-endian host: wire arrays are used in place
 
 _UNPACK_LIMITS: dict[str, Any] = {
     "raw": False,
@@ -229,10 +231,13 @@ class _Arr(_Codec):
             raise MessageError("bad_field", f"{name}.data must be binary")
         if len(data) != 8 * math.prod(shape):
             raise MessageError("bad_shape", f"{name}.data has {len(data)} bytes for shape {tuple(shape)}")
-        arr = np.frombuffer(data, dtype="<f8").reshape(shape).astype(np.float64)
-        if not np.all(np.isfinite(arr)):
+        # A read-only view on the (immutable) payload bytes: no copy where float64 is little-endian.
+        arr = np.frombuffer(data, dtype=_WIRE_F8).reshape(shape)
+        if not _NATIVE_IS_WIRE:
+            arr = arr.astype(np.float64)
+            arr.setflags(write=False)
+        if not np.isfinite(arr).all():
             raise MessageError("non_finite", f"{name} must be finite")
-        arr.setflags(write=False)
         return arr
 
 
@@ -280,7 +285,8 @@ class _Dict(_Codec):
             if not isinstance(k, str) or not 0 < len(k) <= MAX_NAME_LEN:
                 raise MessageError("bad_field", f"{name} keys must be strings of 1..{MAX_NAME_LEN} chars")
             if self.floats_only:
-                out[k] = _Float().check(f"{name}[{k!r}]", v)
+                out[k] = _FLOAT.check(name, v) if type(v) is float and math.isfinite(v) else _FLOAT.check(
+                    f"{name}[{k!r}]", v)
             else:
                 out[k] = _check_simple(f"{name}[{k!r}]", v)
         return out
@@ -320,6 +326,7 @@ _NAME = _Str(max_len=MAX_NAME_LEN, pattern=_NAME_RE)
 _ID_RE = re.compile(r"[A-Za-z0-9_-]+")
 _SENDER = _Str(max_len=MAX_ID_LEN, pattern=_ID_RE, reason="bad_sender")
 _VEC3 = _Arr(shape=(3,))
+_SEQ = _Int(0, MAX_SEQ)
 
 # ----------------------------------------------------------------------------------------- messages
 
@@ -344,7 +351,7 @@ class Msg:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sender", _SENDER.check("sender", self.sender))
-        object.__setattr__(self, "seq", _Int(0, MAX_SEQ).check("seq", self.seq))
+        object.__setattr__(self, "seq", _SEQ.check("seq", self.seq))
         object.__setattr__(self, "stamp", _NONNEG.check("stamp", self.stamp))
         for name, codec in self._CODECS.items():
             object.__setattr__(self, name, codec.check(name, getattr(self, name)))
@@ -354,11 +361,11 @@ class Msg:
         """Build from body values already validated by their codecs' ``from_wire`` (decode's fast path:
         validating every field a second time in ``__post_init__`` doubled the cost of receiving)."""
         msg = object.__new__(cls)
-        object.__setattr__(msg, "sender", _SENDER.check("sender", sender))
-        object.__setattr__(msg, "seq", _Int(0, MAX_SEQ).check("seq", seq))
-        object.__setattr__(msg, "stamp", _NONNEG.check("stamp", stamp))
-        for name in cls._CODECS:
-            object.__setattr__(msg, name, body[name])
+        d = msg.__dict__  # frozen dataclass: fill the instance dict directly (what object.__setattr__ does)
+        d["sender"] = _SENDER.check("sender", sender)
+        d["seq"] = _SEQ.check("seq", seq)
+        d["stamp"] = _NONNEG.check("stamp", stamp)
+        d.update(body)
         return msg
 
     # -- equality that understands numpy arrays (dataclass eq would raise on them)
@@ -512,6 +519,10 @@ class EventMsg(Msg):
 MESSAGE_TYPES: dict[str, type[Msg]] = {
     c.TYPE.value: c for c in (StateMsg, PlanMsg, GoalMsg, ClockMsg, EventMsg)
 }
+# Per class: (required body keys, allowed body keys).
+_BODY_KEYS: dict[type[Msg], tuple[frozenset[str], frozenset[str]]] = {
+    c: (frozenset(c._CODECS) - c._OPTIONAL, frozenset(c._CODECS)) for c in MESSAGE_TYPES.values()
+}
 
 
 def _unpack(data: bytes | bytearray | memoryview) -> Any:
@@ -557,12 +568,101 @@ def _decode(data: bytes | bytearray | memoryview) -> Msg:
         if not _is_number(obj[name]):
             raise MessageError("bad_field", f"{name} must be a number")
     body = obj["body"]
-    required = set(cls._CODECS) - cls._OPTIONAL
-    if not isinstance(body, dict) or not required <= set(body) <= set(cls._CODECS):
+    required, allowed = _BODY_KEYS[cls]
+    if not isinstance(body, dict) or not required <= body.keys() <= allowed:
         got = sorted(map(str, body)) if isinstance(body, dict) else type(body).__name__
         raise MessageError("bad_keys", f"{cls.TYPE.value} body keys {got} != {sorted(cls._CODECS)}")
-    kwargs = {name: codec.from_wire(name, body.get(name)) for name, codec in cls._CODECS.items()}
+    fast = _FAST_BODY.get(cls)
+    kwargs = fast(body) if fast is not None else None
+    if kwargs is None:  # the general path: every field through its codec (and its precise error)
+        kwargs = {name: codec.from_wire(name, body.get(name)) for name, codec in cls._CODECS.items()}
     return cls._from_checked(sender, obj["seq"], obj["stamp"], kwargs)
+
+
+# Fast paths for the two high-rate messages (every agent receives every other agent's plan each tick, N^2
+# decodes per tick: the generic codec walk was ~half an agent's main-thread CPU with 50 drones). A fast path
+# only ever ACCEPTS: it returns the body values when every field has exactly the usual wire type and passes
+# the same checks as its codec, else None, and the generic path decides (and words the error). A property
+# test (tests/test_transport_schema.py) checks that both paths agree on random and mutated bodies.
+
+
+def _fast_array(wire: Any, rows_lo: int, rows_hi: int, cols: int | None) -> Array | None:
+    """A float64 array (rows, cols) [or (rows,) when cols is None] from its wire map, or None (not sure)."""
+    if type(wire) is not dict or len(wire) != 2:
+        return None
+    shape, data = wire.get("shape"), wire.get("data")
+    if type(shape) is not list or type(data) is not bytes:
+        return None
+    if cols is None:
+        if len(shape) != 1 or type(shape[0]) is not int or not rows_lo <= shape[0] <= rows_hi:
+            return None
+        n = shape[0]
+    else:
+        if len(shape) != 2 or type(shape[0]) is not int or type(shape[1]) is not int:
+            return None
+        if shape[1] != cols or not rows_lo <= shape[0] <= rows_hi:
+            return None
+        n = shape[0] * cols
+    if len(data) != 8 * n or not _NATIVE_IS_WIRE:
+        return None
+    arr = np.frombuffer(data, dtype=_WIRE_F8).reshape(shape)
+    return arr if np.isfinite(arr).all() else None
+
+
+def _fast_name(value: Any) -> bool:
+    return type(value) is str and 0 < len(value) <= MAX_NAME_LEN and _NAME_RE.fullmatch(value) is not None
+
+
+def _fast_count(value: Any) -> bool:
+    return type(value) is int and 0 <= value <= MAX_INT
+
+
+def _fast_plan(body: dict[str, Any]) -> dict[str, Any] | None:
+    coeffs = _fast_array(body["coeffs"], 2, MAX_COEFF_ROWS, 3)
+    t0, horizon, solve_ms = body["t0"], body["horizon"], body["solve_ms"]
+    residuals, message, tick = body["residuals"], body["message"], body["tick"]
+    if coeffs is None or type(t0) is not float or type(horizon) is not float or type(solve_ms) is not float:
+        return None
+    if not (math.isfinite(t0) and math.isfinite(horizon) and horizon > 0.0 and math.isfinite(solve_ms)):
+        return None
+    if not solve_ms >= 0.0 or not _fast_name(body["status"]):
+        return None
+    if not (_fast_count(body["iterations"]) and _fast_count(body["neighbours_used"])):
+        return None
+    if type(message) is not str or len(message) > MAX_STR_LEN or not (tick is None or _fast_count(tick)):
+        return None
+    if type(residuals) is not dict or len(residuals) > MAX_DICT_ENTRIES:
+        return None
+    for k, v in residuals.items():
+        if type(k) is not str or not 0 < len(k) <= MAX_NAME_LEN:
+            return None
+        if type(v) is not float or not math.isfinite(v):
+            return None
+    out = dict(body)
+    out["coeffs"] = coeffs
+    out["residuals"] = dict(residuals)
+    return out
+
+
+def _fast_state(body: dict[str, Any]) -> dict[str, Any] | None:
+    t, tick = body["t"], body["tick"]
+    if type(t) is not float or not math.isfinite(t) or not (tick is None or _fast_count(tick)):
+        return None
+    if not _fast_name(body["source"]):
+        return None
+    out = dict(body)
+    for name in ("p", "v", "a"):
+        arr = _fast_array(body[name], 3, 3, None)
+        if arr is None:
+            return None
+        out[name] = arr
+    return out
+
+
+_FAST_BODY: dict[type[Msg], Callable[[dict[str, Any]], dict[str, Any] | None]] = {
+    PlanMsg: _fast_plan,
+    StateMsg: _fast_state,
+}
 
 
 def peek_type(data: bytes) -> str | None:
