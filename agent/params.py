@@ -40,6 +40,10 @@ class PlannerParams:
     # Static obstacles.
     drone_radius: float = 0.1
     obstacle_margin: float = 0.05  # extra clearance added to the radius for ray casting d*
+    # Smaller ray-cast radii, tried in order when the clearance radius leaves the drone no free region (a
+    # drone pushed within ~one voxel of the inflated map: `agent.planner.free_region`). Plans are still
+    # verified against `drone_radius`.
+    recovery_radii: tuple[float, ...] = (0.1, 0.05, 0.0)
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200
@@ -85,6 +89,14 @@ class PlannerParams:
             )
         if self.drone_radius < 0 or self.obstacle_margin < 0:
             problems.append("drone_radius and obstacle_margin must be >= 0")
+        radii = (self.drone_radius + self.obstacle_margin, *self.recovery_radii)
+        if any(not (r >= 0 and math.isfinite(r)) for r in radii) or any(
+            b >= a for a, b in zip(radii, radii[1:], strict=False)
+        ):
+            problems.append(
+                "recovery_radii must be decreasing numbers >= 0 below the clearance radius "
+                f"(got {self.recovery_radii})"
+            )
         if self.max_iterations < 1:
             problems.append(f"max_iterations must be >= 1 (got {self.max_iterations})")
         for name in ("w_goal", "w_goal_near", "w_smooth", "rho_init", "rho_max", "residual_threshold"):
@@ -107,6 +119,11 @@ class PlannerParams:
         """Radius used for ray casts and visibility: drone radius plus margin."""
         return self.drone_radius + self.obstacle_margin
 
+    @property
+    def ray_cast_radii(self) -> tuple[float, ...]:
+        """Every radius the planner may ray cast with (worth precomputing a grid world's tables for)."""
+        return (self.clearance_radius, *self.recovery_radii)
+
     @classmethod
     def from_dict(cls, overrides: dict[str, Any] | None) -> PlannerParams:
         """Build from a scenario's `planner:` mapping; unknown keys are an error naming them."""
@@ -115,8 +132,14 @@ class PlannerParams:
         unknown = sorted(set(overrides) - names)
         if unknown:
             raise PlannerInputError(f"unknown planner parameter(s): {', '.join(unknown)}")
-        if "ellipsoid_semi_axes" in overrides:
-            overrides["ellipsoid_semi_axes"] = tuple(float(x) for x in overrides["ellipsoid_semi_axes"])
+        for name in ("ellipsoid_semi_axes", "recovery_radii"):
+            if name in overrides:
+                try:
+                    overrides[name] = tuple(float(x) for x in overrides[name])
+                except (TypeError, ValueError):
+                    raise PlannerInputError(
+                        f"{name} must be a list of numbers (got {overrides[name]!r})"
+                    ) from None
         try:
             return cls(**overrides)
         except TypeError as exc:  # wrong value types
@@ -125,4 +148,5 @@ class PlannerParams:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["ellipsoid_semi_axes"] = list(self.ellipsoid_semi_axes)
+        d["recovery_radii"] = list(self.recovery_radii)
         return d

@@ -40,6 +40,9 @@ Array = NDArray[np.float64]
 GROUPS = ("velocity", "thrust", "obstacle", "inter_agent")
 _EPS = 1e-12
 _TRACE: list | None = None  # debugging aid: set to a list to record (residuals, rho) per iteration
+# Directions probed to tell whether a region centred at the drone is empty: the axes and the diagonals.
+_PROBE_DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], dtype=np.float64) - 1.0
+_PROBE_DIRECTIONS /= np.linalg.norm(_PROBE_DIRECTIONS, axis=1)[:, None]
 
 
 @dataclass(frozen=True)
@@ -265,27 +268,11 @@ def plan(
     l_cost = w_goal * goal_rows.T @ (guidance.goal - pos_fix[-kap:]) - params.w_smooth * B.jerk_fix @ c_fix
 
     f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
-    radius = params.clearance_radius
     # Workspace bounds shrunk by the drone radius: folded into the obstacle clearance (the star-shaped region
     # around the attractor is cut by the box), so no separate constraint group is needed.
     lo, hi = world.bounds
     box_lo, box_hi = lo + params.drone_radius, hi - params.drone_radius
-    p_r = np.minimum(np.maximum(guidance.attractor, box_lo), box_hi)
-    # The attractor must be free for its region to exist; if it is not (bad guidance), the drone's own
-    # position is the centre of the free region.
-    if world.distance(p_r[None])[0] < radius:
-        p_r = state.p.copy()
-    else:
-        # The drone itself must lie in the attractor's region (the ray cast from the attractor reaches
-        # it), or the first samples are infeasible. Grid ray casts from either end can disagree by a voxel,
-        # so check in the planner's own direction; if not, the drone's position is the centre.
-        to_p = state.p - p_r
-        dist_p = float(np.linalg.norm(to_p))
-        if dist_p > _EPS:
-            unit = (to_p / dist_p)[None]
-            reach_p = _clearance_in_box(world, p_r, unit, np.array([dist_p]), radius, box_lo, box_hi)
-            if reach_p[0] < dist_p - params.residual_threshold:
-                p_r = state.p.copy()
+    p_r, radius = free_region(world, state.p, guidance.attractor, params, box_lo, box_hi)
 
     # Warm start: least-squares fit of the previous plan, or hold position.
     if prev_pos is not None:
@@ -429,6 +416,45 @@ def plan(
         warm=(rho.copy(), lam_c.copy()) if status in (PlanStatus.OK, PlanStatus.UNCONVERGED) else None,
         message=message,
     )
+
+
+def free_region(
+    world: World, p: Array, attractor: Array, params: PlannerParams, box_lo: Array, box_hi: Array
+) -> tuple[Array, float]:
+    """Centre p_r and ray-cast radius of the star-shaped free region ||p_k - p_r|| <= d*(alpha, beta).
+
+    The region must contain the drone, or the first samples are infeasible, and must not be empty. Tried in
+    order, for the clearance radius and then each of `params.recovery_radii` (smaller):
+
+    1. the attractor, when it is clear and the ray cast from it reaches the drone (grid ray casts from either
+       end can disagree by a voxel, so the check is made in the planner's own direction);
+    2. the drone's own position, when its region is not empty (a ray from it gets anywhere).
+
+    Why the smaller radii: a ray-cast clearance is conservative -- on a grid, a voxel is blocked for radius r
+    when its centre is within r + res / 2 of occupied space -- so a drone pushed by its neighbours to within
+    ~r + res of a wall can sit where every ray from it, and every ray to it, is blocked for the clearance
+    radius. Its region is then the single point p and AM converges, `ok`, to hovering there for good. A
+    smaller radius only for that solve gives it a region to fly out of; the plan is still verified against
+    the drone radius (`verify`), as every plan is. (With no radius working: the drone's position.)
+    """
+    p_r = np.minimum(np.maximum(attractor, box_lo), box_hi)
+    to_p = p - p_r
+    dist_p = float(np.linalg.norm(to_p))
+    unit_to_p = (to_p / dist_p)[None] if dist_p > _EPS else None
+    d_attractor = float(world.distance(p_r[None])[0])
+    for radius in (params.clearance_radius, *params.recovery_radii):
+        if d_attractor >= radius:
+            if unit_to_p is None:
+                return p_r, radius
+            reach_p = _clearance_in_box(world, p_r, unit_to_p, np.array([dist_p]), radius, box_lo, box_hi)
+            if reach_p[0] >= dist_p - params.residual_threshold:
+                return p_r, radius
+        reach = _clearance_in_box(
+            world, p, _PROBE_DIRECTIONS, np.full(len(_PROBE_DIRECTIONS), 1.0), radius, box_lo, box_hi
+        )
+        if reach.max() > params.residual_threshold:
+            return p.copy(), radius
+    return p.copy(), params.clearance_radius
 
 
 def _clearance_in_box(

@@ -233,3 +233,20 @@ def test_unknown_planner_parameter_is_named():
 def test_non_state_input_is_rejected():
     with pytest.raises(PlannerInputError, match="DroneState"):
         plan("not a state", Guidance.free_space([1, 0, 1]), [], empty_world(), P)  # type: ignore[arg-type]
+
+
+def test_drone_pushed_into_the_inflated_band_of_a_wall_flies_out():
+    """A drone 0.19 m from a wall (clear of the 0.15 m clearance radius, but in a voxel the grid ray cast
+    blocks for it) used to get an empty free region -- every ray from it and to it blocked -- and hover there
+    `ok` for good (room.bt, 10 drones, seed 0). It must fly on to its goal, never nearer the wall than its
+    radius."""
+    from agent.gridworld import GridWorld
+
+    wall = [Box((-0.2, -3.0, 0.0), (0.2, 3.0, 3.0))]
+    grid = GridWorld.from_boxes(wall, (-4, -4, 0), (4, 4, 3), resolution=0.1)
+    start, goal = np.array([0.39, -2.0, 1.0]), np.array([0.6, 2.0, 1.0])  # along the wall
+    assert grid.clearance(start, np.array([[1.0, 0.0, 0.0]]), 1.0, P.clearance_radius)[0] == 0.0
+    assert grid.distance(start[None])[0] > P.clearance_radius
+    summary, statuses = fly(grid, [start], [goal], t_max=10.0)
+    assert summary.success, (summary, statuses)  # 4 m: about 3.6 s (before: still at the start at 10 s)
+    assert summary.min_obstacle_distance_m >= P.drone_radius
