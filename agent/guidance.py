@@ -312,6 +312,17 @@ class Guide:
         local = np.argwhere(sub) + lo
         return np.asarray(np.ravel_multi_index(tuple(local.T), spec.shape), dtype=np.int64)
 
+    def _window_cover(self, p: Array, w: int) -> float:
+        """Distance from p to the nearest voxel outside `_window(p, w, ...)` can be at least (inf: none)."""
+        spec = self.grid
+        ijk = spec.index_of(p)
+        shape = np.asarray(spec.shape)
+        lo = np.maximum(ijk - w, 0)
+        hi = np.minimum(ijk + w + 1, shape)
+        gap_lo = np.where(lo > 0, p - (spec.origin + lo * spec.resolution), np.inf)
+        gap_hi = np.where(hi < shape, spec.origin + hi * spec.resolution - p, np.inf)
+        return float(min(gap_lo.min(), gap_hi.min()))
+
     def _build_field(self, graph: _Graph) -> None:
         """Geodesic distance to the goal for every node: Dijkstra from the goal super-source.
 
@@ -444,6 +455,14 @@ class Guide:
                 return int(ids[np.argmin(cost)]), True, extra_vis
             if not clear:
                 break
+        # p sees no voxel: the nearest reachable voxel by Euclidean distance. The last window searched decides
+        # it when its nearest voxel is nearer than any voxel outside the window can be (the same voxel, ties
+        # included, as the search over every reachable voxel, which costs ~10 ms on a paper map).
+        if ids.size:
+            d2 = np.einsum("ij,ij->i", c - p, c - p)
+            best = int(np.argmin(d2))
+            if math.sqrt(float(d2[best])) < self._window_cover(p, w):
+                return int(ids[best]), False, extra_vis
         reachable = np.flatnonzero(np.isfinite(self._dist[: self._source]))
         if reachable.size == 0:
             return None, False, extra_vis

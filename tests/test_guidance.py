@@ -171,6 +171,30 @@ def test_squeezed_drone_steps_to_nearest_free_voxel(kind: str) -> None:
     assert segment_free(world, g.attractor, g.goal, R)[0]
 
 
+def _nearest_reachable(guide: Guide, p: np.ndarray) -> int:
+    """Reference: the nearest reachable voxel over the whole field (what `_join` falls back to)."""
+    reachable = np.flatnonzero(np.isfinite(guide._dist[: guide._source]))
+    delta = guide._centres(reachable) - p
+    return int(reachable[np.argmin(np.einsum("ij,ij->i", delta, delta))])
+
+
+@kinds
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    x=st.floats(-0.4, 0.4),
+    y=st.floats(-3.2, 3.2),
+    z=st.floats(-0.2, 2.2),
+)
+def test_unsighted_entry_is_the_nearest_reachable_voxel(kind: str, x: float, y: float, z: float) -> None:
+    """A drone that sees no voxel (near the wall, in it, or off the grid) joins the field at the nearest
+    reachable voxel: the windowed search answers exactly as the search over every voxel."""
+    world, guide, _, _ = scene_guide(kind, "wall_gap")
+    p = np.array([x, y, z])
+    node, seen, _ = guide._join(p, guide._is_clear(p))
+    if not seen:
+        assert node == _nearest_reachable(guide, p)
+
+
 @kinds
 def test_drone_outside_grid_is_guided_back(kind: str) -> None:
     world, guide, _, goal = scene_guide(kind, "wall_gap")

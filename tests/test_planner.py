@@ -218,11 +218,21 @@ def test_duplicate_neighbour_ids_are_rejected():
         ("v_max", -1.0),
         ("replan_period_s", float("nan")),
         ("goal_samples", 100),
+        ("recovery_radii", (0.2,)),  # not below the clearance radius
+        ("recovery_radii", (0.05, 0.1)),  # not decreasing
     ],
 )
 def test_bad_parameters_are_rejected(field, value):
     with pytest.raises(PlannerInputError, match=field):
         dataclasses.replace(P, **{field: value})
+
+
+def test_recovery_radii_round_trip_through_a_scenario_mapping():
+    p = PlannerParams.from_dict({"recovery_radii": [0.12, 0.0]})
+    assert p.recovery_radii == (0.12, 0.0)
+    assert PlannerParams.from_dict(p.to_dict()) == p
+    with pytest.raises(PlannerInputError, match="recovery_radii"):
+        PlannerParams.from_dict({"recovery_radii": "x"})
 
 
 def test_unknown_planner_parameter_is_named():
