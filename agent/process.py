@@ -196,6 +196,19 @@ def set_parent_death_signal(sig: int = signal.SIGTERM, parent_pid: int | None = 
     return ok
 
 
+def _batch_scheduling() -> bool:
+    """Lockstep agents are throughput work: when the clock ticks, all N become runnable at once on a few
+    cores. SCHED_BATCH (Linux) tells the scheduler so: it stops preempting them on every wake-up of
+    another, so each agent plans its tick with fewer interruptions (and a warmer cache). Measured, 50 agents
+    on 2 cores, bookstore: tick wall p50 583 -> 514 ms, agent main-thread CPU -10 %. Not for realtime:
+    there, a wake-up should run promptly. Best effort."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 def held_trajectory(position: np.ndarray, t0: float, horizon: float, degree: int) -> Trajectory:
     """A trajectory that stays at ``position`` (all Bernstein coefficients equal); a held neighbour."""
     from agent.types import Trajectory
@@ -887,6 +900,8 @@ def run_agent(opts: AgentOptions, config: zenoh.Config, world_source: WorldSourc
     set_parent_death_signal(signal.SIGTERM, opts.parent_pid)
     if opts.nice > 0:
         os.nice(opts.nice)
+    if opts.mode is ClockMode.LOCKSTEP:
+        _batch_scheduling()
     try:
         session = open_with_retry(config, opts.connect_retry_s)
     except ConnectionError as exc:
