@@ -72,7 +72,6 @@ end the loop; the session is closed with a watchdog so the process never hangs a
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import logging
 import os
@@ -91,7 +90,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import zenoh
 
+from agent.boot import EarlyLink, connect_and_announce
 from agent.process_cli import (
+    DEFAULT_CONNECT_RETRY_S,
     DEFAULT_GOAL_WAIT_S,
     DEFAULT_PLAN_WAIT_S,
     DEFAULT_STALE_AFTER_S,
@@ -104,6 +105,7 @@ from transport.faults import FaultInjector, LinkFaults, parse_link_spec
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, plan_key, state_key, wildcard
 from transport.process import close_or_exit, setup_logging
 from transport.process import close_with_watchdog as close_with_watchdog  # re-exported (coordinator.recorder)
+from transport.process import set_parent_death_signal as set_parent_death_signal  # re-exported (fuzz, ...)
 from transport.rx import Received, Receiver, sim_time_of
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
 from transport.session import (
@@ -112,7 +114,6 @@ from transport.session import (
     PresenceEvent,
     declare_alive,
     drain,
-    open_with_retry,
     subscribe,
     subscribe_queue,
 )
@@ -129,7 +130,6 @@ EXIT_OK = 0
 EXIT_BAD_INPUT = 2  # a bad flag or file
 EXIT_CANNOT_FLY = 3  # the goal or start cannot be flown (GuidanceError)
 EXIT_NO_ROUTER = 4  # could not open the zenoh session
-DEFAULT_CONNECT_RETRY_S = 10.0
 CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
 POLL_S = 0.2  # how often a blocked main loop wakes to check the stop flag
 PLAN_POLL_S = 0.001  # while inputs are incomplete: how often the plan queue is looked at again
@@ -178,22 +178,6 @@ class AgentOptions:
 
 
 # ------------------------------------------------------------------------------------------- utilities
-
-
-def set_parent_death_signal(sig: int = signal.SIGTERM, parent_pid: int | None = None) -> bool:
-    """Ask Linux to send ``sig`` to this process when its parent dies (PR_SET_PDEATHSIG); best effort.
-
-    With ``parent_pid``, also exit at once if the parent is already gone (the race before the call)."""
-    ok = False
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL("libc.so.6", use_errno=True)
-            ok = libc.prctl(1, int(sig), 0, 0, 0) == 0  # PR_SET_PDEATHSIG = 1
-        except OSError:
-            ok = False
-    if parent_pid is not None and os.getppid() != parent_pid:
-        os.kill(os.getpid(), sig)
-    return ok
 
 
 def _batch_scheduling() -> bool:
@@ -278,7 +262,9 @@ class _NeighbourInfo:
 class Agent:
     """One drone: its zenoh endpoints, its `AgentCore` and the lockstep loop (see the module docstring)."""
 
-    def __init__(self, opts: AgentOptions, session: zenoh.Session) -> None:
+    def __init__(self, opts: AgentOptions, session: zenoh.Session, early: EarlyLink | None = None) -> None:
+        """``early``: the goal queue and alive token `agent.boot` declared before the heavy imports (else
+        they are declared here, in the same order: goals first, then the token last)."""
         self.opts = opts
         self.id = opts.drone_id
         self.session = session
@@ -342,14 +328,18 @@ class Agent:
         self._subs = [
             subscribe(session, clock_key(sw), self.clock_rx.on_sample),
             subscribe(session, state_key(sw, self.id), self.state_rx.on_sample),
-            subscribe(session, goal_key(sw, self.id), self.goal_rx.on_sample),
             subscribe(session, event_key(sw, SIM_SOURCE), self.event_rx.on_sample),
         ]
         self._plan_sub = subscribe_queue(session, wildcard("plan", sw), remote_only=True)
+        self._early_goals = list(early.first_goals) if early is not None else []
+        # Goals wait in a zenoh queue too (declared before the alive token: see agent.boot).
+        self._goal_sub = (
+            early.goal_sub if early is not None else subscribe_queue(session, goal_key(sw, self.id))
+        )
         self.presence = LivelinessWatcher(session, sw, on_change=lambda ev: put(("alive", ev)))
         self.plan_pub = reliable_publisher(session, plan_key(sw, self.id), self.id)
         self.event_pub = reliable_publisher(session, event_key(sw, self.id), self.id)
-        self.token = declare_alive(session, sw, Role.AGENT, self.id)
+        self.token = early.token if early is not None else declare_alive(session, sw, Role.AGENT, self.id)
 
         self.core: AgentCore | None = None
         self.params: PlannerParams | None = None
@@ -429,7 +419,10 @@ class Agent:
         """Take in queued plans, then handle inbox items: block up to ``timeout`` for the first, then take
         whatever else is queued. Returns False when woken by the stop flag or nothing came (plans taken in
         count as something)."""
-        got = self._drain_plans() > 0
+        got = self._drain_plans() + drain(self._goal_sub, self.goal_rx.on_sample) > 0
+        while self._early_goals:  # taken from the goal queue by agent.boot before the planner stack loaded
+            self.goal_rx.on_sample(self._early_goals.pop(0))
+            got = True
         try:
             kind, item = self.inbox.get(timeout=max(0.0, timeout) if not got else 0.0)
         except queue.Empty:
@@ -884,7 +877,7 @@ class Agent:
                 closer()
             except Exception:
                 pass
-        for sub in [*self._subs, self._plan_sub]:
+        for sub in [*self._subs, self._plan_sub, self._goal_sub]:
             try:
                 sub.undeclare()
             except Exception:
@@ -895,22 +888,28 @@ class Agent:
             pass
 
 
-def run_agent(opts: AgentOptions, config: zenoh.Config, world_source: WorldSource) -> int:
-    """Run one agent process to completion; returns its exit status (never raises on network input)."""
+def run_agent(
+    opts: AgentOptions, config: zenoh.Config, world_source: WorldSource, early: EarlyLink | None = None
+) -> int:
+    """Run one agent process to completion; returns its exit status (never raises on network input).
+
+    ``early``: the session, goal queue and alive token `agent.boot` made before the heavy imports."""
     set_parent_death_signal(signal.SIGTERM, opts.parent_pid)
     if opts.nice > 0:
         os.nice(opts.nice)
     if opts.mode is ClockMode.LOCKSTEP:
         _batch_scheduling()
-    try:
-        session = open_with_retry(config, opts.connect_retry_s)
-    except ConnectionError as exc:
-        log.error("%s", exc)
-        return EXIT_NO_ROUTER
+    if early is None:
+        try:
+            early = connect_and_announce(config, opts.swarm, opts.drone_id, opts.connect_retry_s)
+        except ConnectionError as exc:
+            log.error("%s", exc)
+            return EXIT_NO_ROUTER
+    session = early.session
     code = EXIT_OK
     agent: Agent | None = None
     try:
-        agent = Agent(opts, session)
+        agent = Agent(opts, session, early)
         if threading.current_thread() is threading.main_thread():
             agent.stop.install()
         log.info("alive as %s/alive/agent/%s", opts.swarm, opts.drone_id)
@@ -978,13 +977,16 @@ def world_from_files(world_file: str | Path, planner_file: str | Path | None) ->
 
 
 def agent_main(
-    ns: argparse.Namespace, scenario_source: Callable[[argparse.Namespace], WorldSource] | None = None
+    ns: argparse.Namespace,
+    scenario_source: Callable[[argparse.Namespace], WorldSource] | None = None,
+    early: EarlyLink | None = None,
 ) -> int:
     """Run ``swarmx agent`` from parsed flags.
 
     ``--scenario`` needs ``scenario_source`` (the CLI passes one that loads scenarios: the agent package does
-    not import ``sim``); ``--world-file`` does not."""
-    setup_logging(ns.drone_id, ns.log_level)
+    not import ``sim``); ``--world-file`` does not. ``early``: see `agent.boot` (logging is set up there)."""
+    if early is None:
+        setup_logging(ns.drone_id, ns.log_level)
     try:
         opts = options_from_args(ns)
         if ns.world_file is not None:
@@ -999,8 +1001,10 @@ def agent_main(
     except ValueError as exc:
         log.error("%s", exc)
         print(f"swarmx agent: {exc}", file=sys.stderr)
+        if early is not None:
+            close_or_exit(early.session, EXIT_BAD_INPUT, CLOSE_TIMEOUT_S)
         return EXIT_BAD_INPUT
-    return run_agent(opts, config, source)
+    return run_agent(opts, config, source, early)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,11 +9,13 @@ import argparse
 from enum import StrEnum
 
 from transport.config import add_zenoh_args
+from transport.faults import add_fault_args
 from transport.keys import DEFAULT_SWARM
 
 DEFAULT_PLAN_WAIT_S = 5.0  # wall-clock bound on waiting for a tick's inputs
 DEFAULT_GOAL_WAIT_S = 120.0  # wall-clock bound on waiting for the first goal
 DEFAULT_STALE_AFTER_S = 0.5  # a neighbour plan older than this (sim s since its t0) is stale: held in place
+DEFAULT_CONNECT_RETRY_S = 10.0  # how long an agent retries opening its zenoh session (the router may be late)
 DEFAULT_STATE_STALE_S = 0.5  # realtime: an own state older than this (wall s) is not planned from
 
 
@@ -58,20 +60,7 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
         default=None,
         help="realtime: plan from the state predicted this far ahead (default: one replan period)",
     )
-    faults = parser.add_argument_group("fault injection on received plans")
-    faults.add_argument("--latency-ms", type=float, default=0.0)
-    faults.add_argument("--jitter-ms", type=float, default=0.0)
-    faults.add_argument("--loss", type=float, default=0.0)
-    faults.add_argument("--duplicate", type=float, default=0.0, help="probability a plan is delivered twice")
-    faults.add_argument("--reorder", type=float, default=0.0, help="probability a plan is held back 100 ms")
-    faults.add_argument(
-        "--link-fault",
-        action="append",
-        default=[],
-        metavar="SENDER:k=v,...",
-        help="faults on plans from one sender (latency_ms, jitter_ms, loss, duplicate, reorder, reorder_ms)",
-    )
-    faults.add_argument("--fault-seed", type=int, default=0)
+    add_fault_args(parser)
     parser.add_argument("--log-level", default="INFO")
     add_zenoh_args(parser)
     return parser

@@ -409,7 +409,7 @@ class Supervisor:
     def _agent_args(self, drone_id: str, endpoint: str, world_file: Path, planner_file: Path) -> list[str]:
         f = self.opts.faults
         args = [
-            "agent.process",
+            "agent.boot",
             "--id",
             drone_id,
             "--world-file",
@@ -458,18 +458,18 @@ class Supervisor:
             ]
         return args
 
-    def _sim_args(self, endpoint: str) -> list[str]:
+    def _backend_args(self, head: Sequence[str], own: Sequence[str], endpoint: str) -> list[str]:
+        """The world backend's command (the sim, or a hardware bridge in its place): ``head`` (module and
+        positionals), the flags every backend takes, its ``own`` flags, then the scenario overrides."""
         args = [
-            "sim.process",
-            self.opts.scenario,
+            *head,
             "--swarm",
             self.opts.swarm,
             "--mode",
             str(self.opts.mode),
             "--out",
             str(self.results_path),
-            "--deadline-s",
-            str(self.opts.deadline_s),
+            *own,
             "--zenoh-mode",
             "client",
             "--connect",
@@ -485,24 +485,20 @@ class Supervisor:
             args += ["--seed", str(self.opts.seed)]
         if self.opts.time_limit_s is not None:
             args += ["--time-limit", str(self.opts.time_limit_s)]
+        return args
+
+    def _sim_args(self, endpoint: str) -> list[str]:
+        args = self._backend_args(
+            ["sim.process", self.opts.scenario], ["--deadline-s", str(self.opts.deadline_s)], endpoint
+        )
         if self.opts.plan_log:
             args += ["--plan-log", str(self.run_dir / "plans.npz")]
         return args
 
     def _bridge_args(self, endpoint: str) -> list[str]:
         """``deploy.bridge BACKEND SCENARIO --fleet ...``: the hardware bridge in place of the sim."""
-        args = [
-            "deploy.bridge", self.opts.backend, self.opts.scenario, "--fleet", str(self.opts.fleet),
-            "--swarm", self.opts.swarm, "--mode", str(self.opts.mode), "--out", str(self.results_path),
-            "--traj-log", str(self.run_dir / "traj.npz"), "--zenoh-mode", "client", "--connect", endpoint,
-            "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level,
-        ]
-        if self.opts.drones is not None:
-            args += ["--drones", str(self.opts.drones)]
-        if self.opts.seed is not None:
-            args += ["--seed", str(self.opts.seed)]
-        if self.opts.time_limit_s is not None:
-            args += ["--time-limit", str(self.opts.time_limit_s)]
+        head = ["deploy.bridge", self.opts.backend, self.opts.scenario, "--fleet", str(self.opts.fleet)]
+        args = self._backend_args(head, ["--traj-log", str(self.run_dir / "traj.npz")], endpoint)
         if self.opts.require_all:
             args += ["--require-all"]
         return args

@@ -5,8 +5,10 @@ thread; if zenoh does not finish in time the process logs it and exits with its 
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
+import signal
 import sys
 import threading
 from collections.abc import Iterable
@@ -18,6 +20,22 @@ from transport.session import close_session
 CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
 
 log = logging.getLogger("swarmx.process")
+
+
+def set_parent_death_signal(sig: int = signal.SIGTERM, parent_pid: int | None = None) -> bool:
+    """Ask Linux to send ``sig`` to this process when its parent dies (PR_SET_PDEATHSIG); best effort.
+
+    With ``parent_pid``, also exit at once if the parent is already gone (the race before the call)."""
+    ok = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            ok = libc.prctl(1, int(sig), 0, 0, 0) == 0  # PR_SET_PDEATHSIG = 1
+        except OSError:
+            ok = False
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os.kill(os.getpid(), sig)
+    return ok
 
 
 def setup_logging(role: str, level: str = "INFO", quiet: Iterable[str] = ()) -> None:

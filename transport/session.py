@@ -20,17 +20,19 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import zenoh
 
 from transport.config import DEFAULT_ROUTER_PORT, router_config
 from transport.keys import BadKey, alive_key, alive_wildcard, parse_alive_key
-from transport.schema import Msg, Sequencer
+
+if TYPE_CHECKING:  # the schemas (numpy) load with the first publisher: opening a session stays light
+    from transport.schema import Msg
 
 log = logging.getLogger("swarmx.transport.session")
 
-M = TypeVar("M", bound=Msg)
+M = TypeVar("M", bound="Msg")
 
 
 DEFAULT_RETRY_INTERVAL_S = 0.1
@@ -189,6 +191,8 @@ class MsgPublisher:
                  priority: zenoh.Priority | None = None, seq_start: int = 0) -> None:
         self.key = key
         self.sender = sender
+        from transport.schema import Sequencer
+
         self.next_seq = Sequencer(seq_start)
         self._pub = session.declare_publisher(key, express=express, congestion_control=congestion_control,
                                               priority=priority)
