@@ -44,6 +44,8 @@ class PlannerParams:
     # drone pushed within ~one voxel of the inflated map: `agent.planner.free_region`). Plans are still
     # verified against `drone_radius`.
     recovery_radii: tuple[float, ...] = (0.1, 0.05, 0.0)
+    # When a solve fails verification, solve once more with the attractor as the goal before falling back.
+    retry_at_attractor: bool = True
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200

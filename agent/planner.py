@@ -20,6 +20,7 @@ updated (step 4). Steps 1-2 together are the projection of (A X + o + lambda / r
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -223,6 +224,18 @@ def plan(
     A pure function of its inputs. The returned plan always starts exactly at the current state. It is `ok`
     only when AM converged and the result verifies against every constraint; otherwise see `PlanStatus`.
     """
+    return _plan(state, guidance, neighbours, world, params, previous, retry=params.retry_at_attractor)
+
+
+def _plan(
+    state: DroneState,
+    guidance: Guidance,
+    neighbours: Sequence[Neighbour],
+    world: World,
+    params: PlannerParams,
+    previous: Plan | None,
+    retry: bool,
+) -> Plan:
     t_start = time.perf_counter()
     _validate_inputs(state, guidance, neighbours, world, params)
     n, K, T = params.degree, params.num_samples, params.horizon_s
@@ -400,6 +413,18 @@ def plan(
     check = verify(positions, B.Wd @ coeffs, B.Wdd @ coeffs, xi_all, world, params)
     status = PlanStatus.OK if converged else PlanStatus.UNCONVERGED
     message = ""
+    if not check.ok and retry and np.linalg.norm(guidance.goal - guidance.attractor) > _EPS:
+        # AM can fail to converge towards a far intermediate goal with a neighbour parked right across the
+        # way (room.bt, 30 drones, seed 8: a drone hovered on fallbacks for 50 s, 0.35 m from a drone at its
+        # goal). Before falling back, solve once more aiming at the attractor: nearer, and visible from here.
+        near = Guidance(goal=guidance.attractor, attractor=guidance.attractor, final_goal=guidance.final_goal)
+        second = _plan(state, near, neighbours, world, params, previous, retry=False)
+        if not second.status.is_fallback:
+            return dataclasses.replace(
+                second,
+                iterations=iterations + second.iterations,
+                solve_time_ms=(time.perf_counter() - t_start) * 1e3,
+            )
     if not check.ok:
         candidate, positions, status, message = _fallback(
             state, times, B, c_fix, previous, xi_all, world, params, check, candidate, positions

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,41 @@ def test_drone_pushed_into_the_inflated_band_of_a_wall_flies_out():
     summary, statuses = fly(grid, [start], [goal], t_max=10.0)
     assert summary.success, (summary, statuses)  # 4 m: about 3.6 s (before: still at the start at 10 s)
     assert summary.min_obstacle_distance_m >= P.drone_radius
+
+
+MAPS = Path(__file__).resolve().parents[1].parent / "shared" / "maps"
+# room.bt, 30 drones, seed 8, t = 7.5 s: cf30 at rest, cf25 holding its goal 0.35 m ahead, right across the
+# way to the intermediate goal (cf25's shared plan, as it was: it jitters by a few cm around its goal).
+PARKED_COEFFS = [
+    [0.6056836368497517, -0.5559324383637451, 0.5881593930680391],
+    [0.6032304166852368, -0.5716792310757216, 0.5971760569860187],
+    [0.6036098109149787, -0.583294235221491, 0.6046341871770884],
+    [0.6063508948154925, -0.5894108599529182, 0.6093056385945645],
+    [0.6092191711311815, -0.5854287984602156, 0.6067523802128775],
+    [0.6140030637177453, -0.5831056467106867, 0.606522339949972],
+    [0.6169397509254166, -0.5721132880925602, 0.5991917307840512],
+    [0.6196290281281689, -0.5662754943741972, 0.5957852109053452],
+    [0.6208615639332877, -0.5623746491557625, 0.5933086603585499],
+    [0.6210579016246759, -0.5610165067835402, 0.5923978436541278],
+    [0.6201921177615922, -0.5621502517669987, 0.593002583204553],
+]
+
+
+def test_drone_behind_a_parked_neighbour_plans_a_way_past():
+    """AM towards the far intermediate goal fails here (fallback every tick: the drone hovered for 50 s);
+    the retry aiming at the attractor finds a verified plan."""
+    if not (MAPS / "room.bt").is_file():
+        pytest.skip(f"paper map {MAPS / 'room.bt'} is absent")
+    from agent.octomap_io import load_octomap
+
+    world = load_octomap(MAPS / "room.bt")
+    state = DroneState(7.5, [0.9359982809579858, -0.4788570687820515, 0.6814554636497583])
+    goal = [-3.87585368, -3.3397724, 0.66843252]
+    guidance = Guidance(goal=goal, attractor=[-1.85, -3.25, 0.65], final_goal=goal)
+    parked = Neighbour("cf25", Trajectory(coeffs=np.array(PARKED_COEFFS), t0=7.425, horizon=3.0))
+    no_retry = plan(state, guidance, [parked], world, dataclasses.replace(P, retry_at_attractor=False))
+    assert no_retry.status.is_fallback  # the failure the retry is for (if AM changes, pick a new case)
+    pl = plan(state, guidance, [parked], world, P)
+    assert pl.status in (PlanStatus.OK, PlanStatus.UNCONVERGED), pl.message
+    assert np.linalg.norm(pl.positions[-1] - state.p) > 2.0  # it goes, round cf25
+    assert not independent_check(pl, state, [parked], world, P)
