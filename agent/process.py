@@ -311,9 +311,14 @@ class Agent:
             allowed=None if opts.peers is None else set(opts.peers) - {self.id},
             queue_len=0,
             name=f"{self.id}/plans",
-            # Plans are drained from their zenoh queue on the main thread (`_drain_plans`): these run there.
-            on_accept=lambda r: self._handle("plan", r),
-            on_arrival=(lambda r: self._handle("arrived", r)) if self.fault_injector is not None else None,
+            # Lockstep: plans are drained from their zenoh queue on the main thread (`_drain_plans`), so these
+            # run there; realtime: on zenoh's callback thread, so they go through the inbox.
+            on_accept=(lambda r: self._handle("plan", r)) if lockstep else (lambda r: put(("plan", r))),
+            on_arrival=(
+                None
+                if self.fault_injector is None
+                else (lambda r: self._handle("arrived", r)) if lockstep else (lambda r: put(("arrived", r)))
+            ),
             faults=self.fault_injector,
             fault_time=sim_time_of if lockstep else None,
         )
@@ -330,7 +335,16 @@ class Agent:
             subscribe(session, state_key(sw, self.id), self.state_rx.on_sample),
             subscribe(session, event_key(sw, SIM_SOURCE), self.event_rx.on_sample),
         ]
-        self._plan_sub = subscribe_queue(session, wildcard("plan", sw), remote_only=True)
+        # Neighbour plans, N-1 per tick. Lockstep: a zenoh queue the main thread drains when it needs them (no
+        # Python thread hop per sample; measured with 50 agents on 2 cores: -8 % agent CPU); their arrival
+        # time does not matter there (faults act in sim time). Realtime: a callback, so that a plan's arrival
+        # time is when it arrived (wall-time fault injection delays it from then) and not when it was taken.
+        plans_key = wildcard("plan", sw)
+        self._plan_sub: Any = None
+        if lockstep:
+            self._plan_sub = subscribe_queue(session, plans_key, remote_only=True)
+        else:
+            self._subs.append(subscribe(session, plans_key, self.plan_rx.on_sample, remote_only=True))
         self._early_goals = list(early.first_goals) if early is not None else []
         # Goals wait in a zenoh queue too (declared before the alive token: see agent.boot).
         self._goal_sub = (
@@ -413,7 +427,7 @@ class Agent:
 
     def _drain_plans(self) -> int:
         """Validate and take in every neighbour plan waiting in the plan subscriber's queue (main thread)."""
-        return drain(self._plan_sub, self.plan_rx.on_sample)
+        return 0 if self._plan_sub is None else drain(self._plan_sub, self.plan_rx.on_sample)
 
     def _next(self, timeout: float) -> bool:
         """Take in queued plans, then handle inbox items: block up to ``timeout`` for the first, then take
@@ -862,6 +876,12 @@ class Agent:
             )
         return out
 
+    def take_in_queued(self) -> None:
+        """Validate what still waits in the zenoh queues (on the way out: every message received, malformed
+        ones included, is counted in the final stats)."""
+        self._drain_plans()
+        drain(self._goal_sub, self.goal_rx.on_sample)
+
     def publish_stats(self) -> None:
         """The final ``stats`` event (numbers only; at most 64 entries)."""
         data = {k: v for k, v in self.stats().items() if isinstance(v, int | float)}
@@ -878,6 +898,8 @@ class Agent:
             except Exception:
                 pass
         for sub in [*self._subs, self._plan_sub, self._goal_sub]:
+            if sub is None:
+                continue
             try:
                 sub.undeclare()
             except Exception:
@@ -916,6 +938,7 @@ def run_agent(
         code = agent.prepare(world_source)
         if code == EXIT_OK and not (agent.stop or agent.done):
             code = agent.run()
+        agent.take_in_queued()
         log.info(
             "stopping (%s): %s",
             agent.stop.reason or ("done" if agent.done else "end"),
