@@ -7,6 +7,9 @@ the crossing is flown from starts perturbed by 1 cm and compared with the unpert
 Measured (planner of 6c04f36 and the working tree after it): 17-28 % within 0.15 m, the perturbed runs among
 themselves 20-33 %; the drones go round each other either way and up or down (z 0.3-2.5 m). An expected
 failure until the planner breaks the crossing's symmetry deterministically (deploy/README.md, "swap4").
+
+cross4 (crossing traffic whose sides and order the geometry decides: right-hand offsets, staggered arrivals)
+passes: 100 % in each of the three runs (and with 2 cm errors; deploy/README.md, "cross4").
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ def within_tol(a: np.ndarray, b: np.ndarray, goals: np.ndarray) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", ["lanes4", "swap4"])
+@pytest.mark.parametrize("scenario", ["lanes4", "cross4", "swap4"])
 def test_outcome_is_robust_to_centimetre_start_errors(scenario: str) -> None:
     sc = load_scenario(REPO / "deploy" / "configs" / f"{scenario}.yaml")
     goals = np.array([d.goal for d in sc.drones])
