@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from agent.process_cli import ClockMode
+from transport.faults import add_fault_args
 from transport.keys import DEFAULT_SWARM
 
 DEFAULT_ALIVE_TIMEOUT_S = 60.0
@@ -74,20 +75,7 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     v = parser.add_argument_group("visualisation (optional extra: pip install 'swarmx[viz]')")
     v.add_argument("--rrd", default=None, metavar="FILE", help="record the run for rerun into FILE (.rrd)")
     v.add_argument("--viewer", action="store_true", help="show the run live in the rerun viewer")
-    f = parser.add_argument_group("fault injection on trajectory exchange (receive side)")
-    f.add_argument("--latency-ms", type=float, default=0.0)
-    f.add_argument("--jitter-ms", type=float, default=0.0)
-    f.add_argument("--loss", type=float, default=0.0)
-    f.add_argument("--duplicate", type=float, default=0.0, help="probability a plan is delivered twice")
-    f.add_argument("--reorder", type=float, default=0.0, help="probability a plan is held back 100 ms")
-    f.add_argument(
-        "--link-fault",
-        action="append",
-        default=[],
-        metavar="[RECEIVER>]SENDER:k=v,...",
-        help="per-link faults (latency_ms, jitter_ms, loss, duplicate, reorder, reorder_ms); repeatable",
-    )
-    f.add_argument("--fault-seed", type=int, default=0)
+    add_fault_args(parser)
     return parser
 
 

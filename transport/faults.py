@@ -30,6 +30,7 @@ of different links interleave.
 
 from __future__ import annotations
 
+import argparse
 import heapq
 import itertools
 import math
@@ -124,6 +125,27 @@ def parse_link_spec(text: str, base: LinkFaults = NO_FAULTS) -> tuple[str, str, 
         except ValueError:
             raise ValueError(f"--link-fault: {key} must be a number (got {raw!r})") from None
     return receiver, sender, LinkFaults(**values)
+
+
+def add_fault_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """The receive-side fault-injection flags every process that takes in plans shares (``swarmx agent``, and
+    ``swarmx run``, which passes them on to its agents): ``--latency-ms --jitter-ms --loss --duplicate
+    --reorder --link-fault --fault-seed``, read back by `LinkFaults.from_ms` and `parse_link_spec`."""
+    g = parser.add_argument_group("fault injection on received plans (receive side)")
+    g.add_argument("--latency-ms", type=float, default=0.0)
+    g.add_argument("--jitter-ms", type=float, default=0.0)
+    g.add_argument("--loss", type=float, default=0.0)
+    g.add_argument("--duplicate", type=float, default=0.0, help="probability a plan is delivered twice")
+    g.add_argument("--reorder", type=float, default=0.0, help="probability a plan is held back 100 ms")
+    g.add_argument(
+        "--link-fault",
+        action="append",
+        default=[],
+        metavar="[RECEIVER>]SENDER:k=v,...",
+        help="per-link faults (latency_ms, jitter_ms, loss, duplicate, reorder, reorder_ms); repeatable",
+    )
+    g.add_argument("--fault-seed", type=int, default=0)
+    return g
 
 
 @dataclass
