@@ -458,6 +458,19 @@ class Supervisor:
             ]
         return args
 
+    def _client_args(self, endpoint: str) -> list[str]:
+        """How a child joins: a zenoh client of ``endpoint``, exiting with this process, at our log level."""
+        return [
+            "--zenoh-mode",
+            "client",
+            "--connect",
+            endpoint,
+            "--parent-pid",
+            str(os.getpid()),
+            "--log-level",
+            self.opts.log_level,
+        ]
+
     def _backend_args(self, head: Sequence[str], own: Sequence[str], endpoint: str) -> list[str]:
         """The world backend's command (the sim, or a hardware bridge in its place): ``head`` (module and
         positionals), the flags every backend takes, its ``own`` flags, then the scenario overrides."""
@@ -470,14 +483,7 @@ class Supervisor:
             "--out",
             str(self.results_path),
             *own,
-            "--zenoh-mode",
-            "client",
-            "--connect",
-            endpoint,
-            "--parent-pid",
-            str(os.getpid()),
-            "--log-level",
-            self.opts.log_level,
+            *self._client_args(endpoint),
         ]
         if self.opts.drones is not None:
             args += ["--drones", str(self.opts.drones)]
@@ -599,14 +605,7 @@ class Supervisor:
             self.opts.swarm,
             "--ids",
             ",".join(self.scenario.ids),
-            "--zenoh-mode",
-            "client",
-            "--connect",
-            endpoint,
-            "--parent-pid",
-            str(os.getpid()),
-            "--log-level",
-            self.opts.log_level,
+            *self._client_args(endpoint),
         ]
         if self.opts.rrd:
             args += ["--rrd", str(Path(self.opts.rrd).resolve())]
