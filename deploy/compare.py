@@ -17,6 +17,7 @@ bridge's ``traj.npz`` (measured positions per tick, always written by ``swarmx r
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -66,8 +67,16 @@ def load_paths(log: str | Path) -> tuple[list[str], Array, Array]:
     log = Path(log)
     if log.is_dir():
         log = log / "traj.npz" if (log / "traj.npz").is_file() else log / "plans.npz"
-    with np.load(log) as z:
-        is_plan_log = "coeffs" in z.files
+    if not log.is_file():
+        raise ValueError(f"{log}: no such log (a run folder with traj.npz or plans.npz, or one of those)")
+    try:
+        with np.load(log) as z:
+            is_plan_log = "coeffs" in z.files
+            n = len(z["t0"] if is_plan_log else z["t"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise ValueError(f"{log}: not a swarmx position or plan log ({type(exc).__name__}: {exc})") from None
+    if n == 0:  # e.g. a realtime sim run: it writes no per-tick plan log
+        raise ValueError(f"{log}: the log holds no samples (realtime sim runs log no plans; use lockstep)")
     return sim_paths(log) if is_plan_log else bridge_paths(log)
 
 
@@ -166,10 +175,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+", help="run folders, plans.npz or traj.npz files")
     ap.add_argument("--tol", type=float, default=0.15, help="tolerance in m (default 0.15)")
     ns = ap.parse_args(argv)
-    sc = load_scenario(ns.scenario)
+    try:
+        sc = load_scenario(ns.scenario)
+    except ValueError as exc:  # ScenarioError: one line naming the file
+        print(f"compare: error: {exc}", file=sys.stderr)
+        return 2
     goals = {d.id: d.goal for d in sc.drones}
     for run in ns.runs:
-        c = compare_runs(ns.reference, run, goals, SafetyParams().arrival_radius, ns.tol)
+        try:
+            c = compare_runs(ns.reference, run, goals, SafetyParams().arrival_radius, ns.tol)
+        except ValueError as exc:
+            print(f"compare: error: {exc}", file=sys.stderr)
+            return 2
         per = {d: round(x["path_within_tol"], 3) for d, x in c["drones"].items()}
         print(
             json.dumps(

@@ -222,3 +222,16 @@ def test_fake_dynamics_follow_a_setpoint_and_stop_at_the_floor() -> None:
         assert stop_at_floor(p, v, up) and p[2] == 0.0 and v[2] == 0.0
         p, v = np.array([0.0, 0.0, 0.5 * up]), np.array([0.0, 0.0, -1.0 * up])
         assert not stop_at_floor(p, v, up) and v[2] == -1.0 * up
+
+
+def test_compare_rejects_an_empty_or_missing_log_with_one_line(tmp_path: Path) -> None:
+    empty = tmp_path / "plans.npz"
+    np.savez(empty, ids=np.array(["d1"]), t0=np.zeros((0, 1)), coeffs=np.zeros((0, 1, 11, 3)))
+    repo = Path(__file__).resolve().parents[1]
+    for ref in (empty, tmp_path / "missing"):
+        out = subprocess.run(
+            [sys.executable, "-m", "deploy.compare", "deploy/configs/cross4.yaml", str(ref), str(empty)],
+            cwd=repo, capture_output=True, text=True, timeout=60,
+        )
+        assert out.returncode == 2, out.stderr
+        assert out.stderr.strip().startswith("compare: error:") and len(out.stderr.strip().splitlines()) == 1
