@@ -281,30 +281,15 @@ class Agent:
             self.fault_injector = FaultInjector(opts.faults, per_link=per_link, seed=seed)
         lockstep = opts.mode is ClockMode.LOCKSTEP
         sim_only = (SIM_SOURCE,)
-        self.clock_rx: Receiver[ClockMsg] = Receiver(
-            ClockMsg,
-            swarm=sw,
-            allowed=sim_only,
-            queue_len=0,
-            name=f"{self.id}/clock",
-            on_accept=lambda r: put(("clock", r)),
-        )
-        self.state_rx: Receiver[StateMsg] = Receiver(
-            StateMsg,
-            swarm=sw,
-            allowed=sim_only,
-            queue_len=0,
-            name=f"{self.id}/state",
-            on_accept=lambda r: put(("state", r)),
-        )
-        self.goal_rx: Receiver[GoalMsg] = Receiver(
-            GoalMsg,
-            swarm=sw,
-            allowed=GOAL_SENDERS,
-            queue_len=0,
-            name=f"{self.id}/goal",
-            on_accept=lambda r: put(("goal", r)),
-        )
+        def inbox_rx(msg_type: Any, kind: str, allowed: Sequence[str], name: str) -> Any:
+            """A receiver whose accepted messages go to the main thread's inbox as (kind, received)."""
+            return Receiver(msg_type, swarm=sw, allowed=allowed, queue_len=0, name=f"{self.id}/{name}",
+                            on_accept=lambda r: put((kind, r)))
+
+        self.clock_rx: Receiver[ClockMsg] = inbox_rx(ClockMsg, "clock", sim_only, "clock")
+        self.state_rx: Receiver[StateMsg] = inbox_rx(StateMsg, "state", sim_only, "state")
+        self.goal_rx: Receiver[GoalMsg] = inbox_rx(GoalMsg, "goal", GOAL_SENDERS, "goal")
+        self.event_rx: Receiver[EventMsg] = inbox_rx(EventMsg, "event", sim_only, "events")
         self.plan_rx: Receiver[PlanMsg] = Receiver(
             PlanMsg,
             swarm=sw,
@@ -321,14 +306,6 @@ class Agent:
             ),
             faults=self.fault_injector,
             fault_time=sim_time_of if lockstep else None,
-        )
-        self.event_rx: Receiver[EventMsg] = Receiver(
-            EventMsg,
-            swarm=sw,
-            allowed=sim_only,
-            queue_len=0,
-            name=f"{self.id}/events",
-            on_accept=lambda r: put(("event", r)),
         )
         self._subs = [
             subscribe(session, clock_key(sw), self.clock_rx.on_sample),
