@@ -70,7 +70,7 @@ from sim.results import build_results, write_results
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from transport.config import ZenohMode, config_from_args
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, state_key, wildcard
-from transport.process import close_or_exit, setup_logging
+from transport.process import close_or_exit, pump, setup_logging
 from transport.rx import Received, Receiver
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
 from transport.session import MsgPublisher, declare_alive, open_with_retry, subscribe
@@ -502,19 +502,8 @@ class BridgeProcess:
                 )
 
     def _pump(self, until: Callable[[], bool], deadline: float) -> bool:
-        while not until():
-            if self.stop:
-                return False
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return False
-            try:
-                kind, item = self.inbox.get(timeout=min(remaining, POLL_S))
-            except queue.Empty:
-                continue
-            if kind != "stop":
-                self._handle(kind, item)
-        return True
+        """Handle inbox items until ``until()`` or the monotonic ``deadline`` (or stop)."""
+        return pump(self.inbox, self._handle, until, deadline, lambda: bool(self.stop), POLL_S)
 
     def _drain(self) -> None:
         while True:

@@ -8,10 +8,13 @@ from __future__ import annotations
 import ctypes
 import logging
 import os
+import queue
 import signal
 import sys
 import threading
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import zenoh
 
@@ -36,6 +39,31 @@ def set_parent_death_signal(sig: int = signal.SIGTERM, parent_pid: int | None = 
     if parent_pid is not None and os.getppid() != parent_pid:
         os.kill(os.getpid(), sig)
     return ok
+
+
+def pump(
+    inbox: queue.SimpleQueue[tuple[str, Any]] | queue.Queue[tuple[str, Any]],
+    handle: Callable[[str, Any], Any],
+    until: Callable[[], bool],
+    deadline: float,
+    stopped: Callable[[], bool],
+    poll_s: float,
+) -> bool:
+    """Hand ``(kind, item)`` inbox entries to ``handle`` until ``until()`` (True), the monotonic ``deadline``
+    or ``stopped()`` (False); ``stop`` entries only wake the loop. Waits at most ``poll_s`` at a time."""
+    while not until():
+        if stopped():
+            return False
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return False
+        try:
+            kind, item = inbox.get(timeout=min(remaining, poll_s))
+        except queue.Empty:
+            continue
+        if kind != "stop":
+            handle(kind, item)
+    return True
 
 
 def setup_logging(role: str, level: str = "INFO", quiet: Iterable[str] = ()) -> None:
