@@ -79,9 +79,13 @@ def connect_and_announce(config: zenoh.Config, swarm: str, drone_id: str, retry_
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m agent.boot`` with the flags of ``swarmx agent`` (see `agent.process`)."""
-    from agent.process_cli import DEFAULT_CONNECT_RETRY_S, DEFAULT_GOAL_WAIT_S, add_agent_arguments
-    from transport.config import ZenohMode, config_from_args
-    from transport.process import set_parent_death_signal, setup_logging
+    from agent.process_cli import (
+        DEFAULT_CONNECT_RETRY_S,
+        DEFAULT_GOAL_WAIT_S,
+        add_agent_arguments,
+        agent_zenoh_config,
+    )
+    from transport.process import EXIT_BAD_INPUT, EXIT_NO_ROUTER, set_parent_death_signal, setup_logging
 
     parser = add_agent_arguments(
         argparse.ArgumentParser(prog="swarmx agent", description=__doc__.split("\n")[0])
@@ -90,17 +94,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     set_parent_death_signal(parent_pid=ns.parent_pid)
     setup_logging(ns.drone_id, ns.log_level)
     try:
-        if ns.zenoh_mode is None:
-            ns.zenoh_mode = ZenohMode.CLIENT.value if ns.connect else None
-        config = config_from_args(ns)
+        config = agent_zenoh_config(ns)
     except ValueError as exc:
         print(f"swarmx agent: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     try:
         early = connect_and_announce(config, ns.swarm, ns.drone_id, DEFAULT_CONNECT_RETRY_S)
     except ConnectionError as exc:
         log.error("%s", exc)
-        return 4  # agent.process.EXIT_NO_ROUTER
+        return EXIT_NO_ROUTER
     early.wait_for_goal(DEFAULT_GOAL_WAIT_S)  # (on a timeout the agent reports it, as without boot)
     from agent.process import agent_main  # the planner stack: numpy, schemas, planner
 

@@ -97,13 +97,14 @@ from agent.process_cli import (
     DEFAULT_PLAN_WAIT_S,
     DEFAULT_STALE_AFTER_S,
     DEFAULT_STATE_STALE_S,
+    EXIT_CANNOT_FLY,
     ClockMode,
     add_agent_arguments,
+    agent_zenoh_config,
 )
-from transport.config import ZenohMode, config_from_args
 from transport.faults import FaultInjector, LinkFaults, parse_link_spec
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, plan_key, state_key, wildcard
-from transport.process import close_or_exit, setup_logging
+from transport.process import EXIT_BAD_INPUT, EXIT_NO_ROUTER, EXIT_OK, close_or_exit, setup_logging
 from transport.process import close_with_watchdog as close_with_watchdog  # re-exported (coordinator.recorder)
 from transport.process import set_parent_death_signal as set_parent_death_signal  # re-exported (fuzz, ...)
 from transport.rx import Received, Receiver, sim_time_of
@@ -126,10 +127,6 @@ if TYPE_CHECKING:  # the planner stack (scipy) is imported only once the process
 
 log = logging.getLogger("swarmx.agent")
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2  # a bad flag or file
-EXIT_CANNOT_FLY = 3  # the goal or start cannot be flown (GuidanceError)
-EXIT_NO_ROUTER = 4  # could not open the zenoh session
 CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
 POLL_S = 0.2  # how often a blocked main loop wakes to check the stop flag
 PLAN_POLL_S = 0.001  # while inputs are incomplete: how often the plan queue is looked at again
@@ -995,9 +992,7 @@ def agent_main(
             source = scenario_source(ns)
         else:
             raise ValueError("give --world-file (with --planner-file) or, through `swarmx agent`, --scenario")
-        if ns.zenoh_mode is None:
-            ns.zenoh_mode = ZenohMode.CLIENT.value if ns.connect else None
-        config = config_from_args(ns)
+        config = agent_zenoh_config(ns)
     except ValueError as exc:
         log.error("%s", exc)
         print(f"swarmx agent: {exc}", file=sys.stderr)

@@ -8,10 +8,13 @@ from __future__ import annotations
 import argparse
 from enum import StrEnum
 
-from transport.config import add_zenoh_args
+import zenoh
+
+from transport.config import ZenohMode, add_zenoh_args, config_from_args
 from transport.faults import add_fault_args
 from transport.keys import DEFAULT_SWARM
 
+EXIT_CANNOT_FLY = 3  # the goal or start cannot be flown (GuidanceError); the others: transport.process
 DEFAULT_PLAN_WAIT_S = 5.0  # wall-clock bound on waiting for a tick's inputs
 DEFAULT_GOAL_WAIT_S = 120.0  # wall-clock bound on waiting for the first goal
 DEFAULT_STALE_AFTER_S = 0.5  # a neighbour plan older than this (sim s since its t0) is stale: held in place
@@ -64,3 +67,11 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--log-level", default="INFO")
     add_zenoh_args(parser)
     return parser
+
+
+def agent_zenoh_config(ns: argparse.Namespace) -> zenoh.Config:
+    """The agent's zenoh config from its flags: a client of the router named by ``--connect`` unless
+    ``--zenoh-mode`` says otherwise. ValueError (one line) on a bad flag or config file."""
+    if ns.zenoh_mode is None:
+        ns.zenoh_mode = ZenohMode.CLIENT.value if ns.connect else None
+    return config_from_args(ns)

@@ -70,7 +70,7 @@ from sim.results import build_results, write_results
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from transport.config import ZenohMode, config_from_args
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, state_key, wildcard
-from transport.process import close_or_exit, pump, setup_logging
+from transport.process import EXIT_BAD_INPUT, EXIT_NO_ROUTER, EXIT_OK, close_or_exit, pump, setup_logging
 from transport.rx import Received, Receiver
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
 from transport.session import MsgPublisher, declare_alive, open_with_retry, subscribe
@@ -78,10 +78,7 @@ from transport.session import MsgPublisher, declare_alive, open_with_retry, subs
 log = logging.getLogger("swarmx.bridge")
 
 BRIDGE_ID = SIM_ID  # event source / sender id of the world backend (see the module docstring)
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_NO_ROUTER = 4
-EXIT_INTERRUPTED = 5
+EXIT_INTERRUPTED = 5  # (EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_ROUTER: transport.process)
 EXIT_NOT_ALL = 6  # --require-all and a drone did not come up
 POLL_S = 0.05
 FIRST_PLAN_GRACE_S = 10.0  # after the mission start, before a missing first plan counts as plan loss

@@ -71,7 +71,7 @@ from sim.results import build_results, write_results
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from transport.config import ZenohMode, config_from_args
 from transport.keys import DEFAULT_SWARM, Role, clock_key, event_key, goal_key, state_key, wildcard
-from transport.process import close_or_exit, pump, setup_logging
+from transport.process import EXIT_BAD_INPUT, EXIT_NO_ROUTER, EXIT_OK, close_or_exit, pump, setup_logging
 from transport.rx import Received, Receiver
 from transport.schema import ClockMsg, EventMsg, GoalMsg, PlanMsg, StateMsg
 from transport.session import (
@@ -86,10 +86,7 @@ from transport.session import (
 log = logging.getLogger("swarmx.sim")
 
 SIM_ID = "sim"
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_NO_ROUTER = 4
-EXIT_INTERRUPTED = 5
+EXIT_INTERRUPTED = 5  # (EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_ROUTER: transport.process)
 POLL_S = 0.2
 # Realtime: a plan arriving this long after its t0 is still spliced in (evaluated at the current time: the
 # jump from the old plan is only their divergence since t0, ~ a dt^2 / 2, a few cm at 0.25 s); a later one is

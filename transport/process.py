@@ -20,6 +20,10 @@ import zenoh
 
 from transport.session import close_session
 
+# Exit statuses every swarmx process (agent, sim, bridge) uses.
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2  # a bad flag or file
+EXIT_NO_ROUTER = 4  # could not open the zenoh session
 CLOSE_TIMEOUT_S = 3.0  # closing the zenoh session; after that the process exits regardless
 
 log = logging.getLogger("swarmx.process")

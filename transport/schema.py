@@ -285,8 +285,7 @@ class _Dict(_Codec):
             if not isinstance(k, str) or not 0 < len(k) <= MAX_NAME_LEN:
                 raise MessageError("bad_field", f"{name} keys must be strings of 1..{MAX_NAME_LEN} chars")
             if self.floats_only:
-                out[k] = _FLOAT.check(name, v) if type(v) is float and math.isfinite(v) else _FLOAT.check(
-                    f"{name}[{k!r}]", v)
+                out[k] = _FLOAT.check(f"{name}[{k!r}]", v)
             else:
                 out[k] = _check_simple(f"{name}[{k!r}]", v)
         return out
