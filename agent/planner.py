@@ -40,6 +40,9 @@ Array = NDArray[np.float64]
 
 GROUPS = ("velocity", "thrust", "obstacle", "inter_agent")
 _EPS = 1e-12
+# Neighbours are considered when their trajectory can come within the drone's reach over the horizon,
+# (v_max + tol_speed) T + the largest semi-axis, plus this margin (m).
+NEIGHBOUR_MARGIN_M = 0.5
 _TRACE: list | None = None  # debugging aid: set to a list to record (residuals, rho) per iteration
 # Directions probed to tell whether a region centred at the drone is empty: the axes and the diagonals.
 _PROBE_DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], dtype=np.float64) - 1.0
@@ -96,21 +99,41 @@ def _basis(n: int, num_samples: int, horizon: float) -> _Basis:
     )
 
 
-def sample_neighbours(neighbours: Sequence[Neighbour], times: Array) -> Array:
-    """Positions (N, K, 3) of every neighbour trajectory at absolute `times` (held beyond their horizon)."""
+def sample_neighbours(
+    neighbours: Sequence[Neighbour], times: Array, near: Array | None = None, within: float = math.inf
+) -> Array:
+    """Positions (N, K, 3) of the neighbour trajectories at absolute `times` (held beyond their horizon).
+
+    With ``near``, only neighbours whose trajectory can come within ``within`` of that point are sampled
+    (the others are left out of the result): a Bernstein curve stays inside the box of its control points,
+    held ends included, so a neighbour whose box is farther than ``within`` is never nearer."""
     if not neighbours:
         return np.zeros((0, times.size, 3))
-    out = np.empty((len(neighbours), times.size, 3))
     by_degree: dict[int, list[int]] = {}
     for j, nb in enumerate(neighbours):
         by_degree.setdefault(nb.trajectory.coeffs.shape[0] - 1, []).append(j)
+    parts: list[tuple[list[int], Array]] = []
     for deg, idx in by_degree.items():
+        coeffs = np.stack([neighbours[j].trajectory.coeffs for j in idx])  # (N, deg+1, 3)
+        if near is not None:
+            gap = np.maximum(coeffs.min(axis=1) - near, 0.0) + np.maximum(near - coeffs.max(axis=1), 0.0)
+            keep = np.einsum("ij,ij->i", gap, gap) <= within * within
+            if not keep.all():
+                idx = [j for j, k in zip(idx, keep, strict=True) if k]
+                coeffs = coeffs[keep]
+                if not idx:
+                    continue
         t0 = np.array([neighbours[j].trajectory.t0 for j in idx])
         hz = np.array([neighbours[j].trajectory.horizon for j in idx])
         s = np.clip((times[None, :] - t0[:, None]) / hz[:, None], 0.0, 1.0)
         basis = bernstein.bernstein_basis(deg, s)  # (N, K, deg+1)
-        coeffs = np.stack([neighbours[j].trajectory.coeffs for j in idx])  # (N, deg+1, 3)
-        out[idx] = np.einsum("nki,nid->nkd", basis, coeffs)
+        parts.append((idx, np.einsum("nki,nid->nkd", basis, coeffs)))
+    if len(parts) == 1:
+        return parts[0][1]
+    order = sorted((j, part, r) for idx, part in parts for r, j in enumerate(idx))
+    out = np.empty((len(order), times.size, 3))
+    for row, (_, part, r) in enumerate(order):
+        out[row] = part[r]
     return out
 
 
@@ -256,8 +279,11 @@ def _plan(
     # can reach enter the inter-agent constraints: at time tau_k the drone is within v_max tau_k of where it
     # is now, so a neighbour sample farther than that plus the largest semi-axis can never be violated
     # (exact culling).
-    xi_all = sample_neighbours(neighbours, times)  # (N, K, 3)
+    # Neighbours that cannot come within the drone's reach over the horizon (plus a margin for a candidate
+    # that fails its speed check between samples) are left out altogether: no rows, nothing to verify.
     semi = np.asarray(params.ellipsoid_semi_axes)
+    within = (params.v_max + params.tol_speed) * T + float(semi.max()) + NEIGHBOUR_MARGIN_M
+    xi_all = sample_neighbours(neighbours, times, near=state.p, within=within)  # (N', K, 3)
     # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
     # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
     # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.

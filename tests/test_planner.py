@@ -120,6 +120,51 @@ def test_neighbour_sampling_holds_beyond_horizon():
     assert np.allclose(xi[0, :, 0], [0.0, 1.5, 3.0, 3.0])
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(vec, vec, st.floats(-2, 2), st.sampled_from([3, 5, 10])), min_size=1, max_size=8),
+    vec,
+    st.floats(0.2, 6.0),
+)
+def test_neighbour_cull_drops_only_neighbours_that_never_come_within_reach(nbs, near, within):
+    """The cull keeps every neighbour with a sample within ``within`` and samples it exactly as unculled."""
+    near = near * 4
+    neighbours = []
+    for j, (p0, v, t0, deg) in enumerate(nbs):
+        s = np.arange(deg + 1) / deg
+        wiggle = np.sin(7.0 * s * (j + 1))[:, None] * np.array([0.5, -0.3, 0.2])
+        coeffs = p0 * 4 + s[:, None] * v * 4 + wiggle
+        neighbours.append(Neighbour(f"n{j}", Trajectory(coeffs=coeffs, t0=t0, horizon=3.0)))
+    times = np.linspace(0.0, 6.0, 41)
+    full = sample_neighbours(neighbours, times)
+    culled = sample_neighbours(neighbours, times, near=near, within=within)
+    dense = np.stack([nb.trajectory.position(np.linspace(-3, 9, 400)) for nb in neighbours])
+    comes_near = np.linalg.norm(dense - near, axis=2).min(axis=1) <= within
+    kept = []
+    for j, nb in enumerate(neighbours):
+        box_lo, box_hi = nb.trajectory.coeffs.min(axis=0), nb.trajectory.coeffs.max(axis=0)
+        gap = np.maximum(box_lo - near, 0) + np.maximum(near - box_hi, 0)
+        if np.linalg.norm(gap) <= within:
+            kept.append(j)
+        else:
+            assert not comes_near[j]  # dropped: never within reach
+    assert np.array_equal(culled, full[kept])
+
+
+def test_far_neighbours_do_not_change_the_plan():
+    """A plan among near neighbours is bit-identical with far ones added (culled before anything else)."""
+    state = DroneState(t=0.0, p=np.array([-2.0, 0.0, 1.0]), v=np.array([0.5, 0.0, 0.0]), a=np.zeros(3))
+    guidance = Guidance.free_space(np.array([2.0, 0.0, 1.0]))
+    near = [Neighbour("a", line_trajectory([-1.0, 0.1, 1.0], [-0.6, 0.0, 0.0]))]
+    big = AnalyticWorld(lo=(-30, -30, 0), hi=(30, 30, 3), boxes=[])
+    far = [Neighbour(f"f{j}", line_trajectory([20.0, -10.0 + 4 * j, 1.0], [0.0, 1.0, 0.0])) for j in range(5)]
+    a = plan(state, guidance, near, big, P)
+    b = plan(state, guidance, far[:2] + near + far[2:], big, P)
+    assert a.status == b.status == PlanStatus.OK
+    assert np.array_equal(a.coeffs, b.coeffs) and a.iterations == b.iterations
+    assert a.neighbours_used == b.neighbours_used == 1
+
+
 def test_braking_plan_comes_to_rest():
     s = DroneState(0.0, [0, 0, 1], [1.2, 0.0, 0.0], [0.0, 0.0, 0.0])
     tr = braking_trajectory(s, P)
