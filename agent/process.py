@@ -343,6 +343,11 @@ class Agent:
         self.solve_ms: list[float] = []
         self.wait_ms: list[float] = []
         self.exchange_ms: list[float] = []  # publish -> receive of neighbour plans (wall clock)
+        # Main-thread CPU per tick phase (thread_time, ns): where an agent's compute goes, and the process's
+        # CPU (zenoh's threads included) from the first tick on.
+        self.cpu_ns: dict[str, int] = dict.fromkeys(("take_in", "neighbours", "plan", "publish"), 0)
+        self.cpu_process_start: float | None = None
+        self.cpu_main_start = 0
         self.counts: dict[str, int] = {}  # stale/lost/back events, delayed plans used, realtime overruns
         self.own_plans: list[tuple[float, Trajectory]] = []  # realtime: recent published (t0, trajectory)
 
@@ -517,6 +522,10 @@ class Agent:
         assert self.core is not None and self.params is not None
         k = clk.tick
         w0 = time.perf_counter()
+        c0 = time.thread_time_ns()
+        if self.cpu_process_start is None:
+            self.cpu_process_start = time.process_time()
+            self.cpu_main_start = c0
         accepted = [j for j in (clk.accepted or ()) if j != self.id]
         step = clk.mission_step if clk.mission_step is not None else self.mission_step
 
@@ -563,12 +572,15 @@ class Agent:
         st = self.state
         assert st is not None
         state = DroneState(t=st.t, p=st.p, v=st.v, a=st.a)
+        c1 = time.thread_time_ns()
         if self.fault_injector is None:
             neighbours = self._neighbours(k, clk.t, accepted, Neighbour, Trajectory)
         else:
             neighbours = self._neighbours_faulty(k, clk.t, accepted, Neighbour, Trajectory)
         wait_ms = 1000.0 * (time.perf_counter() - w0)
+        c2 = time.thread_time_ns()
         plan = self.core.step(state, neighbours)
+        c3 = time.thread_time_ns()
         self.plan_pub.publish(
             PlanMsg,
             coeffs=plan.coeffs,
@@ -582,6 +594,12 @@ class Agent:
             message=plan.message[:256],
             tick=k,
         )
+        c4 = time.thread_time_ns()
+        cpu = self.cpu_ns
+        cpu["take_in"] += c1 - c0
+        cpu["neighbours"] += c2 - c1
+        cpu["plan"] += c3 - c2
+        cpu["publish"] += c4 - c3
         self.ticks += 1
         self.solve_ms.append(float(plan.solve_time_ms))
         self.wait_ms.append(wait_ms)
@@ -826,6 +844,11 @@ class Agent:
             "exchange_ms_p99": pct(self.exchange_ms, 99),
             "plans_rejected": rx.rejected_total,
         }
+        if self.ticks and self.cpu_process_start is not None:  # lockstep: CPU ms per tick, by phase
+            for phase, ns in self.cpu_ns.items():
+                out[f"cpu_ms_{phase}"] = ns / 1e6 / self.ticks
+            out["cpu_ms_main"] = (time.thread_time_ns() - self.cpu_main_start) / 1e6 / self.ticks
+            out["cpu_ms_process"] = 1000.0 * (time.process_time() - self.cpu_process_start) / self.ticks
         out.update(self.rx_counters())
         out.update({k: v for k, v in sorted(self.counts.items())})
         return out

@@ -842,12 +842,24 @@ class Supervisor:
                 for c in self.children
             },
             "pids": [c.pid for c in self.children],
+            "agent_cpu_ms_per_tick": self._agent_cpu(),
         }
         write_results(self.results_path, results)
         if self.opts.out:
             Path(self.opts.out).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(self.results_path, self.opts.out)
         return results
+
+
+    def _agent_cpu(self) -> dict[str, float]:
+        """Mean over the reporting agents of their lockstep CPU ms per tick, by phase (``take_in``,
+        ``neighbours``, ``plan``, ``publish`` on the main thread; ``process``: every thread)."""
+        sums: dict[str, list[float]] = {}
+        for st in self.agent_stats.values():
+            for key, v in st.items():
+                if key.startswith("cpu_ms_") and isinstance(v, int | float):
+                    sums.setdefault(key[7:], []).append(float(v))
+        return {k: sum(v) / len(v) for k, v in sorted(sums.items())}
 
 
 def threading_is_main() -> bool:

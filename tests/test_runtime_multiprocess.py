@@ -150,7 +150,11 @@ def run_and_compare(tmp_path: Path, scenario: Path) -> dict[str, Any]:
 
 
 def test_8_drones_lockstep_equal_inprocess_empty_world(tmp_path: Path) -> None:
-    run_and_compare(tmp_path, ring_scenario(tmp_path / "ring8.yaml", 8, 1.6, "empty", 20.0))
+    multi = run_and_compare(tmp_path, ring_scenario(tmp_path / "ring8.yaml", 8, 1.6, "empty", 20.0))
+    cpu = multi["supervisor"]["agent_cpu_ms_per_tick"]  # where the agents' compute went, per tick
+    assert set(cpu) == {"take_in", "neighbours", "plan", "publish", "main", "process"}
+    assert all(v >= 0 for v in cpu.values()) and cpu["plan"] > 0
+    assert cpu["take_in"] + cpu["neighbours"] + cpu["plan"] + cpu["publish"] <= cpu["main"] <= cpu["process"]
 
 
 @pytest.mark.slow
