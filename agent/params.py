@@ -18,7 +18,9 @@ class PlannerParams:
     degree: int = 10  # n
     num_samples: int = 40  # K
     horizon_s: float = 3.0  # T
-    replan_period_s: float = 0.075  # dt between planning ticks
+    # dt between planning ticks: the authors' t_plan / num (0.125 s). Against 0.075 s on the paper's maps with
+    # 50 drones (README, "Planning period"): as safe, shorter missions, 40 % fewer solves per second.
+    replan_period_s: float = 0.125
 
     # Cost.
     goal_samples: int = 10  # kappa: goal cost on the last kappa samples

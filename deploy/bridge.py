@@ -83,7 +83,6 @@ EXIT_NOT_ALL = 6  # --require-all and a drone did not come up
 POLL_S = 0.05
 FIRST_PLAN_GRACE_S = 10.0  # after the mission start, before a missing first plan counts as plan loss
 AT_START_TOL_M = 0.15
-DEFAULT_DT = 0.075
 SETTLE_S = 3.0  # after every drone arrived: keep flying the plans up to this long ...
 SETTLE_TOL_M = 0.05  # ... or until every drone is this close to its goal; then land
 
@@ -409,7 +408,7 @@ class BridgeProcess:
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.stop = StopFlag(self.inbox)
         self.mission_m0 = float("inf")
-        self.dt = DEFAULT_DT
+        self.dt = float(scenario.planner.replan_period_s)  # the lockstep tick
         factory = vehicle_factory or (lambda link: make_vehicle(opts.backend, link))
         starts = {d.id: d.start for d in scenario.drones}
         self.goals = {d.id: np.array(d.goal) for d in scenario.drones}

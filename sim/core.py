@@ -11,6 +11,7 @@ ticks are not missed. A drone without a plan hovers where it is.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -25,8 +26,15 @@ from sim.dynamics import DynamicsModel, PointMassParams, evaluate_plans, point_m
 
 Array = NDArray[np.float64]
 
-DEFAULT_DT = 0.075  # s, the planning period
-DEFAULT_SUBSTEPS = 5  # integration (and checking) sub-steps per planning period
+DEFAULT_DT = 0.125  # s, the planning period (the planner's default replan_period_s)
+MAX_STEP_S = 0.015  # the integration (and checking) step never exceeds this, whatever the planning period
+
+
+def substeps_for(dt: float) -> int:
+    """Sub-steps per planning period ``dt`` so that the integration step is at most `MAX_STEP_S`."""
+    return max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
+
+
 _TIME_EPS = 1e-9  # s, tolerance when comparing accumulated sim time to the time limit
 
 
@@ -148,7 +156,7 @@ class Simulator:
         drones: Sequence[DroneSpec],
         dynamics: DynamicsModel | str = DynamicsModel.PERFECT,
         dt: float = DEFAULT_DT,
-        substeps: int = DEFAULT_SUBSTEPS,
+        substeps: int | None = None,
         safety: SafetyParams | None = None,
         time_limit_s: float | None = None,
         missions: Sequence[Mapping[str, object]] = (),
@@ -159,6 +167,8 @@ class Simulator:
         goal."""
         if not drones:
             raise ValueError("a simulation needs at least one drone")
+        if substeps is None:
+            substeps = substeps_for(dt) if dt > 0 else 1
         if not (dt > 0 and substeps >= 1):
             raise ValueError(f"need dt > 0 and substeps >= 1 (got {dt}, {substeps})")
         ids = [d.id for d in drones]

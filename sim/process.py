@@ -64,7 +64,7 @@ from agent.process import (
 )
 from agent.process_cli import DEFAULT_STALE_AFTER_S
 from agent.types import Trajectory
-from sim.core import DEFAULT_SUBSTEPS, FaultKind, Simulator
+from sim.core import FaultKind, Simulator, substeps_for
 from sim.lockstep import PlanLog, PlannerTally, plan_digest_update
 from sim.process_cli import DEFAULT_DEADLINE_S, DEFAULT_START_TIMEOUT_S, add_sim_arguments
 from sim.results import build_results, write_results
@@ -149,7 +149,8 @@ class SimProcess:
         self.ids = scenario.ids
         self.period = float(scenario.planner.replan_period_s)
         if opts.mode is ClockMode.REALTIME:  # one Simulator step per integration step (plans spliced by t0)
-            self.sim: Simulator = scenario.make_simulator(dt=self.period / DEFAULT_SUBSTEPS, substeps=1)
+            h = self.period / substeps_for(self.period)
+            self.sim: Simulator = scenario.make_simulator(dt=h, substeps=1)
         else:
             self.sim = scenario.make_simulator()
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()

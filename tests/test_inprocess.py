@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -72,7 +73,8 @@ def test_lockstep_protocol_inputs(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     sc = scenario(tmp_path, {**TWO, "time_limit_s": 0.6})
     r = run_inprocess(sc)
     dt = sc.planner.replan_period_s
-    assert r["ticks"] == 8 and len(calls) == 2 * 8
+    ticks = math.ceil(0.6 / dt - 1e-9)  # the first tick at or past the limit ends the run
+    assert ticks >= 4 and r["ticks"] == ticks and len(calls) == 2 * ticks
     for n, (drone, t, nbs) in enumerate(calls):
         k = n // 2
         assert drone == ("a", "b")[n % 2]  # fixed order

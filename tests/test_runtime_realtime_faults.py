@@ -20,7 +20,9 @@ from typing import Any
 import pytest
 import yaml
 
+from agent.params import PlannerParams
 from coordinator.supervisor import CHILD_ENV, pid_running
+from sim.core import substeps_for
 
 pytestmark = pytest.mark.integration
 
@@ -82,7 +84,9 @@ def test_realtime_ring(tmp_path: Path) -> None:
     no_collisions(r)
     clean_exits(r)
     rt = r["realtime"]
-    assert rt["integration_dt_s"] == pytest.approx(0.015)
+    period = PlannerParams().replan_period_s
+    assert rt["integration_dt_s"] == pytest.approx(period / substeps_for(period))
+    assert rt["integration_dt_s"] <= 0.015 + 1e-12
     # wall-clock pacing: sim time runs at wall rate
     assert 0.9 < r["sim_wall_ratio"] < 1.05
     # most plans arrive ahead of the time they apply from (lead one period minus solve + transport); late

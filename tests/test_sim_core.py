@@ -115,11 +115,11 @@ def test_missions_advance_after_everyone_arrived() -> None:
 
 def test_time_limit_ends_the_run_and_late_arrivals_do_not_count() -> None:
     start, goal = np.array([0.0, 0.0, Z]), np.array([2.0, 0.0, Z])
-    sim = Simulator(world(), [DroneSpec("cf1", start, goal)], time_limit_s=1.0)
+    sim = Simulator(world(), [DroneSpec("cf1", start, goal)], dt=0.075, time_limit_s=1.0)
     sim.set_plan("cf1", rest_to_rest(start, goal, 0.0))
     while not sim.done:
         sim.step()
-    assert sim.t == pytest.approx(1.05)  # first tick at or past the limit
+    assert sim.t == pytest.approx(1.05)  # first tick at or past the limit (14 x 0.075)
     s = sim.summary()
     assert not s.success and s.mission_time_s is None
 

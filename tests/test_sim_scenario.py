@@ -53,7 +53,8 @@ def test_explicit_scenario_loads(tmp_path: Path) -> None:
     assert sc.dynamics is DynamicsModel.PERFECT
     assert len(sc.missions) == 2 and set(sc.missions[0]) == {"cf1"} and set(sc.missions[1]) == {"cf1", "cf2"}
     sim = sc.make_simulator()
-    assert sim.dt == pytest.approx(0.075) and sim.time_limit_s == 20
+    assert sim.dt == pytest.approx(PlannerParams().replan_period_s) and sim.time_limit_s == 20
+    assert sim.dt / sim.substeps <= 0.015 + 1e-12  # the integration (and checking) step
 
 
 def test_generated_drones_and_overrides(tmp_path: Path) -> None:
