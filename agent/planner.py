@@ -123,10 +123,16 @@ def sample_neighbours(
                 coeffs = coeffs[keep]
                 if not idx:
                     continue
-        t0 = np.array([neighbours[j].trajectory.t0 for j in idx])
-        hz = np.array([neighbours[j].trajectory.horizon for j in idx])
+        # One basis per distinct (t0, horizon): in lockstep every neighbour planned at the same tick.
+        spans = [(neighbours[j].trajectory.t0, neighbours[j].trajectory.horizon) for j in idx]
+        distinct = list(dict.fromkeys(spans))
+        t0 = np.array([sp[0] for sp in distinct])
+        hz = np.array([sp[1] for sp in distinct])
         s = np.clip((times[None, :] - t0[:, None]) / hz[:, None], 0.0, 1.0)
-        basis = bernstein.bernstein_basis(deg, s)  # (N, K, deg+1)
+        basis = bernstein.bernstein_basis(deg, s)  # (G, K, deg+1)
+        if len(distinct) < len(idx):
+            where = {sp: g for g, sp in enumerate(distinct)}
+            basis = basis[[where[sp] for sp in spans]]  # (N, K, deg+1)
         parts.append((idx, np.einsum("nki,nid->nkd", basis, coeffs)))
     if len(parts) == 1:
         return parts[0][1]
