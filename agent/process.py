@@ -199,12 +199,19 @@ def held_trajectory(position: np.ndarray, t0: float, horizon: float, degree: int
 
 
 def reliable_publisher(session: zenoh.Session, key: str, sender: str) -> MsgPublisher:
-    """A publisher that blocks rather than drops under congestion.
+    """A publisher that blocks rather than drops under congestion, and lets zenoh batch.
 
     zenoh's default for puts is CongestionControl.DROP, which drops a message whose transmission queue is not
     served within ~1 ms -- common with 2 cores busy planning for 50 processes. Lockstep needs every clock,
-    state and plan, so every swarmx runtime publisher uses BLOCK (the router honours it per message)."""
-    return MsgPublisher(session, key, sender, congestion_control=zenoh.CongestionControl.BLOCK)
+    state and plan, so every swarmx runtime publisher uses BLOCK (the router honours it per message).
+
+    Not express: messages queued for the same link at the same moment (a tick's 50 states, the plans the
+    router forwards to an agent) go out in one batch (zenoh waits at most its batching time limit, 1 ms), so
+    a receiver wakes once for several. 50 drones, lockstep: zenoh threads' CPU 3.1-4.0 -> 2.4 ms per agent and
+    tick, tick wall p50 322 -> 228 ms, plan exchange p50 96 -> 47 ms."""
+    return MsgPublisher(
+        session, key, sender, congestion_control=zenoh.CongestionControl.BLOCK, express=False
+    )
 
 
 class StopFlag:
