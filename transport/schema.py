@@ -554,7 +554,7 @@ def _decode(data: bytes | bytearray | memoryview) -> Msg:
     version = obj.get("v")
     if not isinstance(version, int) or isinstance(version, bool) or version != SCHEMA_VERSION:
         raise MessageError("bad_version", f"schema version {version!r} (this build reads {SCHEMA_VERSION})")
-    if set(obj) != _ENVELOPE_KEYS:
+    if obj.keys() != _ENVELOPE_KEYS:
         raise MessageError("bad_keys", f"envelope keys {sorted(map(str, obj))} != {sorted(_ENVELOPE_KEYS)}")
     type_name = obj["type"]
     cls = MESSAGE_TYPES.get(type_name) if isinstance(type_name, str) else None
@@ -563,9 +563,8 @@ def _decode(data: bytes | bytearray | memoryview) -> Msg:
     sender = obj["sender"]
     if not is_valid_id(sender):
         raise MessageError("bad_sender", f"sender id must match [A-Za-z0-9_-]+ (got {str(sender)[:40]!r})")
-    for name in ("stamp",):
-        if not _is_number(obj[name]):
-            raise MessageError("bad_field", f"{name} must be a number")
+    if not _is_number(obj["stamp"]):
+        raise MessageError("bad_field", "stamp must be a number")
     body = obj["body"]
     required, allowed = _BODY_KEYS[cls]
     if not isinstance(body, dict) or not required <= body.keys() <= allowed:
@@ -637,10 +636,8 @@ def _fast_plan(body: dict[str, Any]) -> dict[str, Any] | None:
             return None
         if type(v) is not float or not math.isfinite(v):
             return None
-    out = dict(body)
-    out["coeffs"] = coeffs
-    out["residuals"] = dict(residuals)
-    return out
+    body["coeffs"] = coeffs  # the body is the unpacker's fresh dict: no copy needed (nor of residuals)
+    return body
 
 
 def _fast_state(body: dict[str, Any]) -> dict[str, Any] | None:
