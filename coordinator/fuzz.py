@@ -61,6 +61,7 @@ from transport.session import close_session, open_with_retry
 log = logging.getLogger("swarmx.fuzz")
 
 INTRUDER = "intruder"
+LINGER_S = 2.0  # s after the last message before the session closes
 START_WAIT_S = 120.0
 FAULT_CLASSES = (
     "garbage",
@@ -159,6 +160,19 @@ class Fuzzer:
             return [event_key(sw, "sim"), *(event_key(sw, d) for d in self.ids)]
         make: Callable[[str, str], str] = {"state": state_key, "plan": plan_key, "goal": goal_key}[kind]
         return [make(sw, d) for d in self.ids]
+
+    def all_keys(self) -> list[str]:
+        """Every key `one` can pick: the legitimate ones, the bad-id ones and the intruder's."""
+        keys = [k for kind in ("state", "plan", "goal", "clock", "event") for k in self.keys(kind)]
+        keys += [f"{self.swarm}/{kind}/bad.id" for kind in ("state", "plan", "goal", "event")]
+        keys += [f"{self.swarm}/{kind}/{INTRUDER}" for kind in ("plan", "event")]
+        return keys
+
+    def declare_publishers(self) -> None:
+        """Declare every publisher up front: a publisher declared just before its first put may not yet know
+        the remote subscriptions, and zenoh then drops that put on the sending side (a receiver misses it)."""
+        for key in self.all_keys():
+            self._pub(key)
 
     def one(self) -> tuple[str, str, str, bytes | None]:
         """(fault class, message kind, key, payload or None for a DELETE)."""
@@ -289,6 +303,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     session = open_with_retry(config_from_args(ns), 10.0)
     fuzzer = Fuzzer(session, ns.swarm, [i for i in ns.ids.split(",") if i], ns.seed)
     try:
+        fuzzer.declare_publishers()  # while the run starts up (see the method)
         ticking = threading.Event()
         sub = session.declare_subscriber(clock_key(ns.swarm), lambda _s: ticking.set())
         if not ns.no_wait:
@@ -308,6 +323,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         if ns.out:
             Path(ns.out).write_text(json.dumps(summary, indent=2), encoding="utf-8")
+        # Closing the session at once discards what its transmit queue still holds (under CPU load, the last
+        # messages: every receiver then counts a few rejections short). Linger while they go out.
+        stop.wait(LINGER_S)
     finally:
         fuzzer.close()
         close_session(session)

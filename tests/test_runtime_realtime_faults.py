@@ -240,8 +240,10 @@ def test_fuzzer_payloads_are_all_rejected_offline() -> None:
         "clock": Receiver(ClockMsg, allowed={"sim"}),
         "event": Receiver(EventMsg, allowed={*ids, "sim"}),
     }
+    declared = set(fz.all_keys())  # the publishers the fuzzer declares before it starts
     for _ in range(3000):
         fault, kind, key, payload = fz.one()
+        assert key in declared, (fault, key)
         if payload is None:
             continue
         assert not rx[kind].on_payload(key, payload), (fault, kind, key)
