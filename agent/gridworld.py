@@ -130,6 +130,10 @@ class _RayField(NamedTuple):
     strides: Array  # (3,) flat strides (float: a BLAS dot of voxel indices)
     top: Array  # (3, 1, 1) highest voxel coordinate (samples are clamped into [0, top])
     shift: Array  # (3,) padded-voxel coordinates of world (0, 0, 0)
+    # The same as Python floats, for the single-origin arithmetic (3 numbers: numpy calls cost more).
+    top_f: tuple[float, float, float]
+    shift_f: tuple[float, float, float]
+    strides_f: tuple[float, float, float]
 
 
 class _CoarsePlan(NamedTuple):
@@ -589,7 +593,16 @@ class GridWorld:
     def _make_ray_field(self, flat_skip: NDArray[np.uint8], shape: tuple[int, ...], pad: int) -> _RayField:
         strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.float64)
         top = (np.asarray(shape, dtype=np.float64) - 1.0)[:, None, None]
-        return _RayField(flat_skip, strides, top, pad - self._origin * self._inv_res)
+        shift = pad - self._origin * self._inv_res
+        return _RayField(
+            flat_skip,
+            strides,
+            top,
+            shift,
+            tuple(top.ravel().tolist()),  # type: ignore[arg-type]
+            tuple(shift.tolist()),  # type: ignore[arg-type]
+            tuple(strides.tolist()),  # type: ignore[arg-type]
+        )
 
     def clearance(
         self, origin: ArrayLike, directions: ArrayLike, max_range: ArrayLike | float, radius: float
@@ -611,70 +624,100 @@ class GridWorld:
             return rng
         field = self._ray_field(radius)
         h = self._step
+        inv_res = self._inv_res
         # Axis-major padded-voxel coordinates: position of sample t of ray r is o[:, r] + t * d[:, r].
-        o = np.asarray(origin, dtype=np.float64)
-        per_ray = o.ndim > 1
-        if per_ray:
-            o_vox = np.multiply(o.reshape(n, 3).T, self._inv_res, order="C")
-            o_vox += field.shift[:, None]
-            o_b = o_vox[:, None, :]
-        else:
-            o_b = (o.reshape(3) * self._inv_res + field.shift)[:, None, None]
-        d = np.multiply(dirs.T, self._inv_res, order="C")  # (3, n)
+        d = np.multiply(dirs.T, inv_res, order="C")  # (3, n)
         # Skipping needs |direction| <= 1 (then a step of h moves no farther than h); else every sample.
         unit = float(np.einsum("ij,ij->i", dirs, dirs).max()) <= 1.0 + UNIT_DIRECTION_TOL
         stride = RAY_COARSE_STRIDE if unit else 1
         longest = float(rng.max())
-        if unit and not per_ray and longest <= self._origin_reach(field, o_b) * h:
-            return rng  # the origin's skip alone proves every sample of every ray free
+        o = np.asarray(origin, dtype=np.float64)
+        per_ray = o.ndim > 1
+        if per_ray:
+            o_vox = np.multiply(o.reshape(n, 3).T, inv_res, order="C")
+            o_vox += field.shift[:, None]
+            o_b = o_vox[:, None, :]
+            clamp = True
+        else:
+            # One origin (the planner's case): its position and skip in plain Python (the same IEEE
+            # operations as numpy's), so the usual call costs a dozen numpy calls fewer.
+            o_f = [c * inv_res + s for c, s in zip(o.reshape(3).tolist(), field.shift_f, strict=True)]
+            reach = self._origin_reach(field, o_f)
+            if reach < 0:  # origin blocked: every ray is 0
+                free_t = np.zeros(n)
+                return np.minimum(free_t, rng, out=free_t)
+            if unit and longest <= reach * h:
+                return rng  # the origin's skip alone proves every sample of every ray free
+            o_b = np.array(o_f).reshape(3, 1, 1)
         last = int(math.ceil(longest / h))  # index of the farthest ray's sample at max_range
-        plan = self._coarse_plan(-(-last // stride) + 1, stride)
-        skip = self._lookup(field, np.minimum(plan.t, rng), d[:, None, :], o_b)  # (C, n) coarse samples
+        n_coarse = -(-last // stride) + 1
+        plan = self._coarse_plan(n_coarse, stride)
+        # Coarse samples (C, n). The last one of every ray is its end (t = max_range): when none of them
+        # leaves the grid, no sample does (rounding is monotone in t), and the fine samples need no clamping.
+        pos = np.empty((3, n_coarse, n))
+        np.multiply(np.minimum(plan.t[:n_coarse], rng), d[:, None, :], out=pos)
+        pos += o_b
+        clamp = per_ray or not self._on_grid(field, pos)
+        skip = self._skip_at(field, pos, clamp)
         free_t = np.full(n, np.inf)  # per ray: time of the sample before the first blocked one (inf: none)
         if stride > 1:
             # Stretch c (fine samples c * stride + 1 .. (c + 1) * stride) is certified free when the skips of
             # its ends reach over it: J_c + J_{c+1} >= stride - 1, i.e. skip_c + skip_{c+1} >= stride + 1.
-            # Only uncertified stretches before the first blocked coarse sample are looked up per sample.
+            # Only uncertified stretches before the first blocked coarse sample (running minimum of the skips
+            # still > 0) are looked up per sample.
             uncertified = np.add(skip[:-1], skip[1:], dtype=np.int16) <= stride
-            seen_blocked = np.logical_or.accumulate(skip == 0, axis=0)
-            cols, rows = np.nonzero(np.greater(uncertified, seen_blocked[:-1]))
+            no_block_yet = np.minimum.accumulate(skip[:-1], axis=0)
+            cols, rows = np.nonzero(np.logical_and(uncertified, no_block_yet))
             if len(rows):
                 t = np.minimum(plan.fine_t[:, cols], rng[rows])  # (stride, P) samples of those stretches
-                o_f = o_vox[:, None, rows] if per_ray else o_b
-                blocked = self._lookup(field, t, d[:, None, rows], o_f) == 0
+                o_s = o_vox[:, None, rows] if per_ray else o_b
+                blocked = self._lookup(field, t, d[:, None, rows], o_s, clamp) == 0
                 before = np.where(blocked, plan.fine_prev_t[:, cols], np.inf).min(axis=0)
                 np.minimum.at(free_t, rows, before)
         else:
             blocked = skip == 0
             at = blocked.argmax(axis=0)
             free_t = np.where(blocked[at, np.arange(n)], np.maximum(at - 1, 0) * h, np.inf)
-        if not skip[0].all():
+        if per_ray and not skip[0].all():  # (a single origin was checked above)
             free_t[skip[0] == 0] = 0.0  # origin blocked
         return np.minimum(free_t, rng, out=free_t)  # none blocked: max_range
 
     @staticmethod
-    def _origin_reach(field: _RayField, o_b: Array) -> int:
+    def _origin_reach(field: _RayField, o_f: Sequence[float]) -> int:
         """Certified free steps J at one padded-voxel position (-1: blocked), in plain Python."""
         flat = 0.0
-        pos, top, strides = o_b.ravel().tolist(), field.top.ravel().tolist(), field.strides.tolist()
-        for c, hi, stride in zip(pos, top, strides, strict=True):
+        for c, hi, stride in zip(o_f, field.top_f, field.strides_f, strict=True):
             flat += math.floor(min(max(c, 0.0), hi)) * stride
         return int(field.skip[int(flat)]) - 1
 
     @staticmethod
-    def _lookup(field: _RayField, t: Array, d: Array, o: Array) -> NDArray[np.uint8]:
-        """Skip values (S, m) at padded-voxel positions o + t d (t: (S, m), d: (3, 1, m)), clamped."""
-        pos = np.empty((3, *t.shape))
+    def _lookup(field: _RayField, t: Array, d: Array, o: Array, clamp: bool = True) -> NDArray[np.uint8]:
+        """Skip values (S, m) at padded-voxel positions o + t d (t: (S, m), d: (3, 1, m)), clamped.
+
+        `clamp` False: the caller knows every position is in [0, top] already."""
+        pos = np.empty((3, *t.shape))  # (an explicit C-order output: a broadcast one iterates slower)
         np.multiply(t, d, out=pos)
         pos += o
-        np.maximum(pos, 0.0, out=pos)
-        np.minimum(pos, field.top, out=pos)
+        return GridWorld._skip_at(field, pos, clamp)
+
+    @staticmethod
+    def _skip_at(field: _RayField, pos: Array, clamp: bool) -> NDArray[np.uint8]:
+        """Skip values (S, m) at padded-voxel positions pos (3, S, m) (overwritten)."""
+        if clamp:
+            np.maximum(pos, 0.0, out=pos)
+            np.minimum(pos, field.top, out=pos)
         np.floor(pos, out=pos)
         flat = field.strides @ pos.reshape(3, -1)
-        return field.skip.take(flat.astype(np.intp)).reshape(t.shape)
+        return field.skip.take(flat.astype(np.intp)).reshape(pos.shape[1:])
+
+    @staticmethod
+    def _on_grid(field: _RayField, pos: Array) -> bool:
+        """Whether all positions pos (3, S, m) are in [0, top] (then clamping them changes nothing)."""
+        hi = pos.reshape(3, -1).max(axis=1).tolist()
+        return float(pos.min()) >= 0.0 and all(v <= t for v, t in zip(hi, field.top_f, strict=True))
 
     def _coarse_plan(self, n_coarse: int, stride: int) -> _CoarsePlan:
-        """Sample tables for `n_coarse` coarse samples (cached per stride, grown on demand)."""
+        """Sample tables for at least `n_coarse` coarse samples (cached per stride, grown on demand)."""
         plan = self._coarse_plans.get(stride)
         if plan is None or plan.t.shape[0] < n_coarse:
             size = max(n_coarse, 2 * plan.t.shape[0] if plan is not None else 64)
@@ -684,4 +727,4 @@ class GridWorld:
                 t=(idx * self._step)[:, None], fine_t=fine * self._step, fine_prev_t=(fine - 1) * self._step
             )
             self._coarse_plans[stride] = plan
-        return _CoarsePlan(plan.t[:n_coarse], plan.fine_t, plan.fine_prev_t)
+        return plan

@@ -43,6 +43,12 @@ _EPS = 1e-12
 # Neighbours are considered when their trajectory can come within the drone's reach over the horizon,
 # (v_max + tol_speed) T + the largest semi-axis, plus this margin (m).
 NEIGHBOUR_MARGIN_M = 0.5
+try:  # numpy's LAPACK solve gufunc (private module; `_solve` falls back to np.linalg.solve without it)
+    from numpy.linalg import _umath_linalg
+
+    _GESV = _umath_linalg.solve
+except (ImportError, AttributeError):  # pragma: no cover
+    _GESV = None
 _TRACE: list | None = None  # debugging aid: set to a list to record (residuals, rho) per iteration
 # Directions probed to tell whether a region centred at the drone is empty: the axes and the diagonals.
 _PROBE_DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], dtype=np.float64) - 1.0
@@ -357,6 +363,8 @@ def _plan(
         n_groups, m * m
     )
     rho = np.full(n_groups, float(params.rho_init))
+    rho_growth, rho_relax = float(params.rho_growth), float(params.rho_relax)
+    rho_init, rho_max = float(params.rho_init), float(params.rho_max)
     if params.warm_start_duals and previous is not None and previous.warm is not None:
         # Warm start from the previous solve of this drone: its final penalties (relaxed by rho_warm_decay)
         # and its coefficient-space multipliers; the problem changes little between ticks.
@@ -367,6 +375,10 @@ def _plan(
     else:
         lam_warm = None
     rho_r = rho[group_of_row][:, None]
+    # The penalties also as Python floats: their per-iteration update is a handful of scalar operations, and
+    # the penalty Gram sum only changes when they do.
+    rho_l = rho.tolist()
+    Q = q_cost + (rho @ grams).reshape(m, m)
     u = np.zeros_like(offs)  # scaled multipliers lambda / rho, one per constraint row (ADMM form)
     lam_c = lam_warm.copy() if lam_warm is not None else np.zeros((m, 3))  # or: coefficient-space (AMSwarm)
     row_duals = params.multipliers == "rows"
@@ -401,37 +413,38 @@ def _plan(
         # Step 4: residuals, multipliers, penalties. Stop when every group's residual is under threshold.
         e = Y - z
         res = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", e, e), starts))
+        res_l = res.tolist()
         if _TRACE is not None:
             _TRACE.append((res.copy(), rho.copy()))
-        if it > 0 and res.max() < thr:  # at least one coefficient step before stopping
+        # (all(r < thr), not max(res) < thr: the same, NaN included)
+        if it > 0 and all(r < thr for r in res_l):  # at least one coefficient step before stopping
             converged = True
             break
         if row_duals:
             u += e
         else:
             lam_c -= MT @ (rho_r * e)
-        grow = res > thr
-        new_rho = np.where(
-            grow,
-            np.minimum(rho * params.rho_growth, params.rho_max),
-            np.maximum(rho * params.rho_relax, params.rho_init),
-        )
-        if not np.array_equal(new_rho, rho):
+        new_rho_l = [
+            min(r * rho_growth, rho_max) if x > thr else max(r * rho_relax, rho_init)
+            for r, x in zip(rho_l, res_l, strict=True)
+        ]
+        if new_rho_l != rho_l:
+            new_rho = np.array(new_rho_l)
             new_rho_r = new_rho[group_of_row][:, None]
             if row_duals:
                 u *= rho_r / new_rho_r  # keep lambda = rho * u unchanged
-            rho, rho_r = new_rho, new_rho_r
+            rho, rho_r, rho_l = new_rho, new_rho_r, new_rho_l
+            Q = q_cost + (rho @ grams).reshape(m, m)
 
         # Step 3: coefficients from the linear system
-        # (Q_cost + sum_g rho_g A_g'A_g) X = l_cost + sum_g rho_g A_g'(z_g - o_g) + lambda.
-        Q = q_cost + (rho @ grams).reshape(m, m)
+        # (Q_cost + sum_g rho_g A_g'A_g) X = l_cost + sum_g rho_g A_g'(z_g - o_g) + lambda, Q as above.
         if row_duals:
             rhs = l_cost + MT @ (rho_r * (z - offs - u))
         else:
             rhs = l_cost + MT @ (rho_r * (z - offs)) + lam_c
         # Q is symmetric positive definite (jerk cost + penalties). numpy's solver rather than LAPACK's dposv
         # through scipy: 5 us slower per iteration, but scipy.linalg costs every agent process 25 MB.
-        X = np.linalg.solve(Q, rhs)
+        X = _solve(Q, rhs)
 
     residual = {
         "velocity": float(res[0]),
@@ -524,13 +537,31 @@ def _clearance_in_box(
     box_hi: Array,
 ) -> Array:
     """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi]."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / directions
-        t = np.where(
-            directions > 0, (box_hi - origin) * inv, np.where(directions < 0, (box_lo - origin) * inv, np.inf)
-        )
+    if directions.all():  # the usual case: no zero component, so no division by zero to guard against
+        t = np.where(directions > 0, box_hi - origin, box_lo - origin)
+        t *= 1.0 / directions  # (the same products as below)
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / directions
+            t = np.where(
+                directions > 0,
+                (box_hi - origin) * inv,
+                np.where(directions < 0, (box_lo - origin) * inv, np.inf),
+            )
     t_max = np.minimum(max_range, np.maximum(t.min(axis=1), 0.0))
     return world.clearance(origin, directions, t_max, radius)
+
+
+def _solve(a: Array, b: Array) -> Array:
+    """np.linalg.solve(a, b) for a float64 (m, m) and b (m, k): the same LAPACK gesv gufunc, called without
+    np.linalg.solve's argument checks and error-state context (a few us per AM iteration). A result that is
+    not finite (a singular matrix: numpy also warns) goes through np.linalg.solve itself, which raises
+    LinAlgError. (The AM matrix is positive definite: jerk cost plus positive penalties.)"""
+    if _GESV is not None:
+        x = _GESV(a, b, signature="dd->d")
+        if math.isfinite(float(x.sum())):
+            return x  # type: ignore[no-any-return]
+    return np.asarray(np.linalg.solve(a, b), dtype=np.float64)
 
 
 def braking_trajectory(state: DroneState, params: PlannerParams) -> Trajectory:
