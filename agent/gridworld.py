@@ -91,6 +91,14 @@ MAX_SKIP_STEPS = 254  # skip table is uint8 (1 + J, 0 = blocked)
 SQ_DIST_CAP = np.iinfo(np.uint16).max  # squared corner distances saturate here (255 voxels)
 
 
+_VECDOT = getattr(np, "vecdot", None)  # numpy >= 2.0: one gufunc call, cheaper than einsum's parsing
+
+
+def _row_sq_norms(a: Array) -> Array:
+    """Squared norms of the rows of a (N, 3)."""
+    return np.einsum("ij,ij->i", a, a) if _VECDOT is None else _VECDOT(a, a)  # type: ignore[no-any-return]
+
+
 def _point_to_cubes(points: Array, centres: Array, half: float) -> Array:
     """Euclidean distance from points (..., 3) to axis-aligned cubes of half-size `half` at `centres`."""
     q = np.maximum(np.abs(points - centres) - half, 0.0)
@@ -203,6 +211,7 @@ class GridWorld:
         self._occ_centres: Array | None = None
         self._inflated_cache: dict[float, tuple[BoolGrid, int]] = {}
         self._ray_cache: dict[float, _RayField] = {}
+        self._last_ray_field: tuple[float | None, _RayField | None] = (None, None)  # (radius as given, field)
         self._coarse_plans: dict[int, _CoarsePlan] = {}
 
     # ------------------------------------------------------------------ construction
@@ -360,6 +369,7 @@ class GridWorld:
             skip.setflags(write=False)
             self._inflated_cache[key] = (blocked, pad)
             self._ray_cache[key] = self._make_ray_field(skip, shape, pad)
+            self._last_ray_field = (None, None)
             i += 1
 
     # ------------------------------------------------------------------ point queries
@@ -563,6 +573,14 @@ class GridWorld:
 
     def _ray_field(self, radius: float) -> _RayField:
         """Skip table of the padded inflated grid for `radius` (lazy, cached per radius)."""
+        last_radius, last_field = self._last_ray_field
+        if radius == last_radius:  # the usual call: the same radius as the last one (round() costs a us)
+            return last_field  # type: ignore[return-value]
+        field = self._ray_field_for(radius)
+        self._last_ray_field = (radius, field)
+        return field
+
+    def _ray_field_for(self, radius: float) -> _RayField:
         key = round(float(radius), RADIUS_KEY_DECIMALS)
         hit = self._ray_cache.get(key)
         if hit is not None:
@@ -628,7 +646,7 @@ class GridWorld:
         # Axis-major padded-voxel coordinates: position of sample t of ray r is o[:, r] + t * d[:, r].
         d = np.multiply(dirs.T, inv_res, order="C")  # (3, n)
         # Skipping needs |direction| <= 1 (then a step of h moves no farther than h); else every sample.
-        unit = float(np.einsum("ij,ij->i", dirs, dirs).max()) <= 1.0 + UNIT_DIRECTION_TOL
+        unit = float(_row_sq_norms(dirs).max()) <= 1.0 + UNIT_DIRECTION_TOL
         stride = RAY_COARSE_STRIDE if unit else 1
         longest = float(rng.max())
         o = np.asarray(origin, dtype=np.float64)
@@ -642,7 +660,10 @@ class GridWorld:
             # One origin (the planner's case): its position and skip in plain Python (the same IEEE
             # operations as numpy's), so the usual call costs a dozen numpy calls fewer.
             o_f = [c * inv_res + s for c, s in zip(o.reshape(3).tolist(), field.shift_f, strict=True)]
-            reach = self._origin_reach(field, o_f)
+            flat = 0.0  # the origin's voxel (clamped), as _skip_at finds it
+            for c, hi, step in zip(o_f, field.top_f, field.strides_f, strict=True):
+                flat += math.floor(min(max(c, 0.0), hi)) * step
+            reach = int(field.skip[int(flat)]) - 1  # certified free steps J (-1: blocked)
             if reach < 0:  # origin blocked: every ray is 0
                 free_t = np.zeros(n)
                 return np.minimum(free_t, rng, out=free_t)
@@ -659,7 +680,8 @@ class GridWorld:
         pos += o_b
         clamp = per_ray or not self._on_grid(field, pos)
         skip = self._skip_at(field, pos, clamp)
-        free_t = np.full(n, np.inf)  # per ray: time of the sample before the first blocked one (inf: none)
+        free_t = np.empty(n)  # per ray: time of the sample before the first blocked one (inf: none)
+        free_t.fill(np.inf)
         if stride > 1:
             # Stretch c (fine samples c * stride + 1 .. (c + 1) * stride) is certified free when the skips of
             # its ends reach over it: J_c + J_{c+1} >= stride - 1, i.e. skip_c + skip_{c+1} >= stride + 1.
@@ -669,10 +691,11 @@ class GridWorld:
             no_block_yet = np.minimum.accumulate(skip[:-1], axis=0)
             cols, rows = np.nonzero(np.logical_and(uncertified, no_block_yet))
             if len(rows):
-                t = np.minimum(plan.fine_t[:, cols], rng[rows])  # (stride, P) samples of those stretches
+                # (stride, P) samples of those stretches: stretch-minor, so that numpy's inner loops are long
+                t = np.minimum(plan.fine_t.take(cols, axis=1), rng.take(rows))
                 o_s = o_vox[:, None, rows] if per_ray else o_b
                 blocked = self._lookup(field, t, d[:, None, rows], o_s, clamp) == 0
-                before = np.where(blocked, plan.fine_prev_t[:, cols], np.inf).min(axis=0)
+                before = np.where(blocked, plan.fine_prev_t.take(cols, axis=1), np.inf).min(axis=0)
                 np.minimum.at(free_t, rows, before)
         else:
             blocked = skip == 0
@@ -681,14 +704,6 @@ class GridWorld:
         if per_ray and not skip[0].all():  # (a single origin was checked above)
             free_t[skip[0] == 0] = 0.0  # origin blocked
         return np.minimum(free_t, rng, out=free_t)  # none blocked: max_range
-
-    @staticmethod
-    def _origin_reach(field: _RayField, o_f: Sequence[float]) -> int:
-        """Certified free steps J at one padded-voxel position (-1: blocked), in plain Python."""
-        flat = 0.0
-        for c, hi, stride in zip(o_f, field.top_f, field.strides_f, strict=True):
-            flat += math.floor(min(max(c, 0.0), hi)) * stride
-        return int(field.skip[int(flat)]) - 1
 
     @staticmethod
     def _lookup(field: _RayField, t: Array, d: Array, o: Array, clamp: bool = True) -> NDArray[np.uint8]:
