@@ -26,6 +26,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,12 +44,13 @@ _EPS = 1e-12
 # Neighbours are considered when their trajectory can come within the drone's reach over the horizon,
 # (v_max + tol_speed) T + the largest semi-axis, plus this margin (m).
 NEIGHBOUR_MARGIN_M = 0.5
-try:  # numpy's LAPACK solve gufunc (private module; `_solve` falls back to np.linalg.solve without it)
+_GESV: Any = None  # numpy's LAPACK solve gufunc (private module; `_solve` falls back to np.linalg.solve)
+try:
     from numpy.linalg import _umath_linalg
 
     _GESV = _umath_linalg.solve
 except (ImportError, AttributeError):  # pragma: no cover
-    _GESV = None
+    pass
 _TRACE: list | None = None  # debugging aid: set to a list to record (residuals, rho) per iteration
 # Directions probed to tell whether a region centred at the drone is empty: the axes and the diagonals.
 _PROBE_DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], dtype=np.float64) - 1.0
