@@ -18,9 +18,10 @@ class PlannerParams:
     degree: int = 10  # n
     num_samples: int = 40  # K
     horizon_s: float = 3.0  # T
-    # dt between planning ticks: the authors' t_plan / num (0.125 s). Against 0.075 s on the paper's maps with
-    # 50 drones (README, "Planning period"): as safe, shorter missions, 40 % fewer solves per second.
-    replan_period_s: float = 0.125
+    # dt between planning ticks (README, "Planning period"): 0.125 s (the authors' t_plan / num) flew shorter
+    # missions than 0.075 s on the paper's maps with 50 drones but had an inter-agent collision in 1 of 60
+    # trials; 0.1 s is between the two.
+    replan_period_s: float = 0.1
 
     # Cost.
     goal_samples: int = 10  # kappa: goal cost on the last kappa samples

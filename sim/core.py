@@ -26,7 +26,7 @@ from sim.dynamics import DynamicsModel, PointMassParams, evaluate_plans, point_m
 
 Array = NDArray[np.float64]
 
-DEFAULT_DT = 0.125  # s, the planning period (the planner's default replan_period_s)
+DEFAULT_DT = 0.1  # s, the planning period (the planner's default replan_period_s)
 MAX_STEP_S = 0.015  # the integration (and checking) step never exceeds this, whatever the planning period
 
 

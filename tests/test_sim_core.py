@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -48,7 +50,9 @@ def test_perfect_tracking_reproduces_the_plan_exactly() -> None:
     c[0] = start
     plan = Trajectory(c, 0.0, HORIZON)
     sim.set_plan("cf1", plan)
-    for _ in range(50):
+    # Strictly within the plan's horizon: from its end on the drone holds still (at t = T the plan's own
+    # derivative and the hold differ; plans are replaced long before in flight).
+    for _ in range(math.ceil(HORIZON / sim.dt - 1e-9) - 1):
         sim.step()
         s = sim.state("cf1")
         assert s.t == pytest.approx(sim.t)
