@@ -665,8 +665,7 @@ class GridWorld:
                 flat += math.floor(min(max(c, 0.0), hi)) * step
             reach = int(field.skip[int(flat)]) - 1  # certified free steps J (-1: blocked)
             if reach < 0:  # origin blocked: every ray is 0
-                free_t = np.zeros(n)
-                return np.minimum(free_t, rng, out=free_t)
+                return np.zeros(n)
             if unit and longest <= reach * h:
                 return rng  # the origin's skip alone proves every sample of every ray free
             o_b = np.array(o_f).reshape(3, 1, 1)

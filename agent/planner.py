@@ -539,17 +539,13 @@ def _clearance_in_box(
     box_hi: Array,
 ) -> Array:
     """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi]."""
-    if directions.all():  # the usual case: no zero component, so no division by zero to guard against
-        t = np.where(directions > 0, box_hi - origin, box_lo - origin)
-        t *= 1.0 / directions  # (the same products as below)
+    t = np.where(directions > 0, box_hi - origin, box_lo - origin)
+    if directions.all():  # the usual case: no zero component (no errstate context needed: a few us)
+        t *= 1.0 / directions
     else:
         with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / directions
-            t = np.where(
-                directions > 0,
-                (box_hi - origin) * inv,
-                np.where(directions < 0, (box_lo - origin) * inv, np.inf),
-            )
+            t *= 1.0 / directions
+        t[directions == 0] = np.inf  # parallel to that pair of faces: never leaves through them
     t_max = np.minimum(max_range, np.maximum(t.min(axis=1), 0.0))
     return world.clearance(origin, directions, t_max, radius)
 

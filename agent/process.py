@@ -285,6 +285,7 @@ class Agent:
             self.fault_injector = FaultInjector(opts.faults, per_link=per_link, seed=seed)
         lockstep = opts.mode is ClockMode.LOCKSTEP
         sim_only = (SIM_SOURCE,)
+
         def inbox_rx(msg_type: Any, kind: str, allowed: Sequence[str], name: str) -> Any:
             """A receiver whose accepted messages go to the main thread's inbox as (kind, received)."""
             return Receiver(msg_type, swarm=sw, allowed=allowed, queue_len=0, name=f"{self.id}/{name}",
@@ -294,6 +295,13 @@ class Agent:
         self.state_rx: Receiver[StateMsg] = inbox_rx(StateMsg, "state", sim_only, "state")
         self.goal_rx: Receiver[GoalMsg] = inbox_rx(GoalMsg, "goal", GOAL_SENDERS, "goal")
         self.event_rx: Receiver[EventMsg] = inbox_rx(EventMsg, "event", sim_only, "events")
+
+        def to_main(kind: str) -> Callable[[Any], None]:
+            """A received item to the main thread: directly in lockstep (it runs there), else the inbox."""
+            if lockstep:
+                return lambda r: self._handle(kind, r)
+            return lambda r: put((kind, r))
+
         self.plan_rx: Receiver[PlanMsg] = Receiver(
             PlanMsg,
             swarm=sw,
@@ -302,12 +310,8 @@ class Agent:
             name=f"{self.id}/plans",
             # Lockstep: plans are drained from their zenoh queue on the main thread (`_drain_plans`), so these
             # run there; realtime: on zenoh's callback thread, so they go through the inbox.
-            on_accept=(lambda r: self._handle("plan", r)) if lockstep else (lambda r: put(("plan", r))),
-            on_arrival=(
-                None
-                if self.fault_injector is None
-                else (lambda r: self._handle("arrived", r)) if lockstep else (lambda r: put(("arrived", r)))
-            ),
+            on_accept=to_main("plan"),
+            on_arrival=None if self.fault_injector is None else to_main("arrived"),
             faults=self.fault_injector,
             fault_time=sim_time_of if lockstep else None,
         )
@@ -353,8 +357,7 @@ class Agent:
         # Main-thread CPU per tick phase (thread_time, ns): where an agent's compute goes, and the process's
         # CPU (zenoh's threads included) from the first tick on.
         self.cpu_ns: dict[str, int] = dict.fromkeys(("take_in", "neighbours", "plan", "publish"), 0)
-        self.cpu_process_start: float | None = None
-        self.cpu_main_start = 0
+        self.cpu_start: tuple[int, float] | None = None  # (main thread ns, process s) at the first tick
         self.counts: dict[str, int] = {}  # stale/lost/back events, delayed plans used, realtime overruns
         self.own_plans: list[tuple[float, Trajectory]] = []  # realtime: recent published (t0, trajectory)
 
@@ -530,9 +533,8 @@ class Agent:
         k = clk.tick
         w0 = time.perf_counter()
         c0 = time.thread_time_ns()
-        if self.cpu_process_start is None:
-            self.cpu_process_start = time.process_time()
-            self.cpu_main_start = c0
+        if self.cpu_start is None:
+            self.cpu_start = (c0, time.process_time())
         accepted = [j for j in (clk.accepted or ()) if j != self.id]
         step = clk.mission_step if clk.mission_step is not None else self.mission_step
 
@@ -851,11 +853,12 @@ class Agent:
             "exchange_ms_p99": pct(self.exchange_ms, 99),
             "plans_rejected": rx.rejected_total,
         }
-        if self.ticks and self.cpu_process_start is not None:  # lockstep: CPU ms per tick, by phase
+        if self.ticks and self.cpu_start is not None:  # lockstep: CPU ms per tick, by phase
+            main0, process0 = self.cpu_start
             for phase, ns in self.cpu_ns.items():
                 out[f"cpu_ms_{phase}"] = ns / 1e6 / self.ticks
-            out["cpu_ms_main"] = (time.thread_time_ns() - self.cpu_main_start) / 1e6 / self.ticks
-            out["cpu_ms_process"] = 1000.0 * (time.process_time() - self.cpu_process_start) / self.ticks
+            out["cpu_ms_main"] = (time.thread_time_ns() - main0) / 1e6 / self.ticks
+            out["cpu_ms_process"] = 1000.0 * (time.process_time() - process0) / self.ticks
         out.update(self.rx_counters())
         out.update({k: v for k, v in sorted(self.counts.items())})
         return out

@@ -850,7 +850,6 @@ class Supervisor:
             shutil.copyfile(self.results_path, self.opts.out)
         return results
 
-
     def _agent_cpu(self) -> dict[str, float]:
         """Mean over the reporting agents of their lockstep CPU ms per tick, by phase (``take_in``,
         ``neighbours``, ``plan``, ``publish`` on the main thread; ``process``: every thread)."""
