@@ -49,6 +49,9 @@ class PlannerParams:
     recovery_radii: tuple[float, ...] = (0.1, 0.05, 0.0)
     # When a solve fails verification, solve once more with the attractor as the goal before falling back.
     retry_at_attractor: bool = True
+    # Fly to a point beside a parked neighbour that sits across the path instead of pressing against it
+    # (`agent.detour`).
+    detour_parked: bool = True
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200

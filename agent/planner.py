@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent import bernstein
+from agent.detour import DETOUR_SLOW_MPS, detour
 from agent.errors import PlannerInputError
 from agent.params import PlannerParams
 from agent.types import DroneState, Guidance, Neighbour, Plan, PlanStatus, Trajectory
@@ -298,6 +299,16 @@ def _plan(
     semi = np.asarray(params.ellipsoid_semi_axes)
     within = (params.v_max + params.tol_speed) * T + float(semi.max()) + NEIGHBOUR_MARGIN_M
     xi_all = sample_neighbours(neighbours, times, near=state.p, within=within)  # (N', K, 3)
+    lo, hi = world.bounds
+    box_lo, box_hi = lo + params.drone_radius, hi - params.drone_radius
+    # A drone held up behind a neighbour parked across its path (or already detouring round one) flies to a
+    # point beside it instead (`agent.detour`).
+    detoured = ""
+    held_up = previous is not None and (previous.detour or previous.status.is_fallback)
+    if params.detour_parked and (held_up or float(np.linalg.norm(state.v)) < DETOUR_SLOW_MPS):
+        around = detour(state.p, guidance, xi_all, world, params, box_lo, box_hi, _clearance_in_box)
+        if around is not None:
+            guidance, detoured = around, "detour beside a parked neighbour"
     # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
     # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
     # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
@@ -321,10 +332,8 @@ def _plan(
     l_cost = w_goal * goal_rows.T @ (guidance.goal - pos_fix[-kap:]) - params.w_smooth * B.jerk_fix @ c_fix
 
     f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
-    # Workspace bounds shrunk by the drone radius: folded into the obstacle clearance (the star-shaped region
-    # around the attractor is cut by the box), so no separate constraint group is needed.
-    lo, hi = world.bounds
-    box_lo, box_hi = lo + params.drone_radius, hi - params.drone_radius
+    # Workspace bounds shrunk by the drone radius (box_lo, box_hi): folded into the obstacle clearance (the
+    # star-shaped region around the attractor is cut by the box), so no separate constraint group is needed.
     p_r, radius = free_region(world, state.p, guidance.attractor, params, box_lo, box_hi)
 
     # Warm start: least-squares fit of the previous plan, or hold position.
@@ -459,7 +468,7 @@ def _plan(
     positions = B.W @ coeffs
     check = verify(positions, B.Wd @ coeffs, B.Wdd @ coeffs, xi_all, world, params)
     status = PlanStatus.OK if converged else PlanStatus.UNCONVERGED
-    message = ""
+    message = detoured
     if not check.ok and retry and np.linalg.norm(guidance.goal - guidance.attractor) > _EPS:
         # AM can fail to converge towards a far intermediate goal with a neighbour parked right across the
         # way (room.bt, 30 drones, seed 8: a drone hovered on fallbacks for 50 s, 0.35 m from a drone at its
@@ -487,6 +496,7 @@ def _plan(
         neighbours_used=n_nb,
         warm=(rho.copy(), lam_c.copy()) if status in (PlanStatus.OK, PlanStatus.UNCONVERGED) else None,
         message=message,
+        detour=bool(detoured) and status in (PlanStatus.OK, PlanStatus.UNCONVERGED),
     )
 
 

@@ -328,7 +328,7 @@ PARKED_COEFFS = [
 
 def test_drone_behind_a_parked_neighbour_plans_a_way_past():
     """AM towards the far intermediate goal fails here (fallback every tick: the drone hovered for 50 s);
-    the retry aiming at the attractor finds a verified plan."""
+    the retry aiming at the attractor finds a verified plan, and so does a detour beside cf25."""
     if not (MAPS / "room.bt").is_file():
         pytest.skip(f"paper map {MAPS / 'room.bt'} is absent")
     from agent.octomap_io import load_octomap
@@ -338,9 +338,16 @@ def test_drone_behind_a_parked_neighbour_plans_a_way_past():
     goal = [-3.87585368, -3.3397724, 0.66843252]
     guidance = Guidance(goal=goal, attractor=[-1.85, -3.25, 0.65], final_goal=goal)
     parked = Neighbour("cf25", Trajectory(coeffs=np.array(PARKED_COEFFS), t0=7.425, horizon=3.0))
-    no_retry = plan(state, guidance, [parked], world, dataclasses.replace(P, retry_at_attractor=False))
+    bare = dataclasses.replace(P, retry_at_attractor=False, detour_parked=False)
+    no_retry = plan(state, guidance, [parked], world, bare)
     assert no_retry.status.is_fallback  # the failure the retry is for (if AM changes, pick a new case)
-    pl = plan(state, guidance, [parked], world, P)
+    retry_only = dataclasses.replace(P, detour_parked=False)
+    pl = plan(state, guidance, [parked], world, retry_only)
     assert pl.status in (PlanStatus.OK, PlanStatus.UNCONVERGED), pl.message
     assert np.linalg.norm(pl.positions[-1] - state.p) > 2.0  # it goes, round cf25
-    assert not independent_check(pl, state, [parked], world, P)
+    assert not independent_check(pl, state, [parked], world, retry_only)
+    # With the default detour (the drone is at rest behind a parked neighbour), it flies beside cf25 first.
+    around = plan(state, guidance, [parked], world, P)
+    assert around.status is PlanStatus.OK and around.detour, around.message
+    assert np.linalg.norm(around.positions[-1] - state.p) > 0.3
+    assert not independent_check(around, state, [parked], world, P)

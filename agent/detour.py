@@ -1,0 +1,133 @@
+"""Detours around parked neighbours: a drone hovering in a passage is an obstacle the grid path cannot see.
+
+The guidance path is planned on the static map, so it runs straight through a drone that has arrived and
+hovers at its goal in a corridor or beside a shelf. AM then presses against that neighbour's ellipsoid: the
+goal cost pulls along the path, the ellipsoid pushes straight back, and where the star-shaped free region
+around a far attractor is narrow there is no sideways way out -- measured on room.bt, 30 drones, seed 1:
+a drone failed every solve for 16 s, 0.55 m from a neighbour parked at its goal (even with that neighbour
+alone: every other one removed, the solve still failed; with a detour point beside it, every one of eight
+candidate sides converged).
+
+So before planning: if a neighbour that is parked (its shared trajectory stays within `PARKED_M`) sits
+across the first stretch of the path (the segment to the attractor, then on to the intermediate goal, up to
+`DETOUR_RANGE_M` ahead), the drone flies to a point beside it instead: eight candidates around the
+neighbour, in the plane across the blocked segment, at ellipsoid metric `DETOUR_METRIC`; the free, visible
+one of the shortest way on is taken, with the free region centred at the drone. Once the drone is beside
+the neighbour the path is clear again and the normal guidance takes over. A pure function of its inputs,
+like the planner, so every process computes the same detour.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.params import PlannerParams
+from agent.types import Guidance
+from agent.world import World
+
+Array = NDArray[np.float64]
+# The planner's ray cast: (world, origin, unit directions, max ranges, radius, box_lo, box_hi) -> reach.
+RayCast = Callable[[World, Array, Array, Array, float, Array, Array], Array]
+
+PARKED_M = 0.1  # a neighbour whose shared trajectory stays this close to where it is now is parked (m)
+BLOCK_METRIC = 1.1  # the path passes closer than this (ellipsoid metric) to a parked neighbour: blocked
+DETOUR_METRIC = 1.3  # candidate detour points lie at this ellipsoid metric around the neighbour
+DETOUR_RANGE_M = 2.0  # only neighbours this far along the path matter now (the rest: on later ticks)
+DETOUR_SLOW_MPS = 0.3  # held up: slower than this, or the last solve fell back (planner's trigger)
+OTHERS_METRIC = 1.1  # a candidate must be at least this far (metric) from every other neighbour
+_ANGLES = np.radians(np.arange(0.0, 360.0, 45.0))
+
+
+def _blocked_leg(
+    a: Array, b: Array, centres: Array, semi: Array, offset: float
+) -> tuple[int, float] | None:
+    """The nearest centre (index, path distance from the leg's start + ``offset``) that the segment a->b
+    passes within BLOCK_METRIC of, ahead of a; None if none does within range."""
+    seg = (b - a) / semi
+    length2 = float(seg @ seg)
+    if length2 < 1e-12:
+        return None
+    rel = (centres - a) / semi
+    t = np.clip(rel @ seg / length2, 0.0, 1.0)
+    gap = np.linalg.norm(rel - t[:, None] * seg, axis=1)
+    arc = offset + t * float(np.linalg.norm(b - a))
+    hit = (gap < BLOCK_METRIC) & (t > 0.0) & (arc <= DETOUR_RANGE_M)
+    if not hit.any():
+        return None
+    j = int(np.flatnonzero(hit)[np.argmin(arc[hit])])
+    return j, float(arc[j])
+
+
+def detour(
+    p: Array,
+    guidance: Guidance,
+    neighbour_positions: Array,
+    world: World,
+    params: PlannerParams,
+    box_lo: Array,
+    box_hi: Array,
+    clearance: RayCast,
+) -> Guidance | None:
+    """Guidance to a point beside the nearest parked neighbour blocking the path, or None (path clear, or
+    no usable detour point). ``neighbour_positions``: (N, K, 3) shared trajectories sampled over the
+    horizon; ``clearance(origin, directions, max_range, radius, box_lo, box_hi)``: the planner's ray cast."""
+    if neighbour_positions.shape[0] == 0:
+        return None
+    semi = np.asarray(params.ellipsoid_semi_axes, dtype=np.float64)
+    now = neighbour_positions[:, 0]
+    spread = np.abs(neighbour_positions - now[:, None]).max(axis=(1, 2))
+    parked = np.flatnonzero(spread < PARKED_M)
+    if parked.size == 0:
+        return None
+    centres = now[parked]
+    # The parked neighbour sitting on the point the drone flies to is not in the way: it is in the goal.
+    legs = ((p, guidance.attractor), (guidance.attractor, guidance.goal))
+    found: tuple[int, float, Array, Array] | None = None
+    offset = 0.0
+    for a, b in legs:
+        hit = _blocked_leg(a, b, centres, semi, offset)
+        if hit is not None:
+            found = (hit[0], hit[1], a, b)
+            break
+        offset += float(np.linalg.norm(b - a))
+        if offset > DETOUR_RANGE_M:
+            break
+    if found is None:
+        return None
+    j, _, a, b = found
+    c = centres[j]
+    if np.linalg.norm((b - c) / semi) < BLOCK_METRIC:
+        return None  # the neighbour is parked on the leg's end (a goal it cannot leave): no way around it
+    d = (b - a) / np.linalg.norm(b - a)
+    u = np.cross(d, np.array([0.0, 0.0, 1.0]))
+    if np.linalg.norm(u) < 1e-6:  # a vertical leg: any horizontal axis
+        u = np.array([1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(u, d)
+    offs = np.cos(_ANGLES)[:, None] * u + np.sin(_ANGLES)[:, None] * w  # (8, 3) unit, across the leg
+    offs *= (DETOUR_METRIC / np.linalg.norm(offs / semi, axis=1))[:, None]
+    cand = c + offs
+    r = params.clearance_radius
+    ok = np.all((cand >= box_lo) & (cand <= box_hi), axis=1)
+    ok &= world.distance(cand) >= r
+    others = np.delete(now, parked[j], axis=0)
+    if others.shape[0]:
+        metric = np.linalg.norm((cand[:, None] - others[None]) / semi, axis=2).min(axis=1)
+        ok &= metric >= OTHERS_METRIC
+    if not ok.any():
+        return None
+    cand = cand[ok]
+    to_q = cand - p
+    dist_q = np.maximum(np.linalg.norm(to_q, axis=1), 1e-9)
+    reach = clearance(world, p, to_q / dist_q[:, None], dist_q, r, box_lo, box_hi)
+    visible = reach >= dist_q - params.residual_threshold
+    if not visible.any():
+        return None
+    cost = dist_q + np.linalg.norm(b - cand, axis=1)
+    cost[~visible] = math.inf
+    q = cand[int(np.argmin(cost))]
+    return Guidance(goal=q, attractor=p.copy(), final_goal=guidance.final_goal)

@@ -1,0 +1,113 @@
+"""Detours round parked neighbours (`agent.detour`): when one is taken, where to, and that it unsticks."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.detour import DETOUR_METRIC, DETOUR_RANGE_M, detour
+from agent.params import PlannerParams
+from agent.planner import _clearance_in_box, plan
+from agent.types import DroneState, Guidance, Neighbour, PlanStatus, Trajectory
+from agent.world import AnalyticWorld, Box
+
+P = PlannerParams()
+SEMI = np.asarray(P.ellipsoid_semi_axes)
+K = P.num_samples
+WORLD = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3))
+LO, HI = WORLD.bounds[0] + P.drone_radius, WORLD.bounds[1] - P.drone_radius
+
+
+def hovering(at, n=K):
+    return np.broadcast_to(np.asarray(at, float), (n, 3)).copy()[None]  # (1, K, 3)
+
+
+def go(p, goal, xi, world=WORLD):
+    g = Guidance(goal=goal, attractor=goal, final_goal=goal)
+    return detour(np.asarray(p, float), g, xi, world, P, LO, HI, _clearance_in_box)
+
+
+def test_a_neighbour_parked_across_the_way_gives_a_free_visible_point_beside_it():
+    p, goal, c = np.array([-1.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0]), np.array([0.0, 0.02, 1.0])
+    g = go(p, goal, hovering(c))
+    assert g is not None
+    assert np.allclose(g.attractor, p)  # the free region is centred at the drone
+    metric = np.linalg.norm((g.goal - c) / SEMI)
+    assert metric == pytest.approx(DETOUR_METRIC)
+    assert abs(g.goal[0] - c[0]) < 1e-9  # in the plane across the blocked segment
+    assert np.allclose(g.final_goal, goal)
+
+
+def test_no_detour_when_the_way_is_clear():
+    p, goal = np.array([-1.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0])
+    assert go(p, goal, np.zeros((0, K, 3))) is None
+    # moving, not parked: AM's own avoidance handles it
+    moving = hovering([0.0, 0.0, 1.0]) + np.linspace(0, 1, K)[None, :, None] * np.array([0.0, 1.0, 0.0])
+    assert go(p, goal, moving) is None
+    # parked, but beside the way (metric 1.5 from the segment)
+    assert go(p, goal, hovering([0.0, 1.5 * SEMI[1], 1.0])) is None
+    # parked behind the drone
+    assert go(p, goal, hovering([-1.5, 0.0, 1.0])) is None
+    # parked across the way, but further along it than DETOUR_RANGE_M
+    assert go(p, goal, hovering([-1.0 + DETOUR_RANGE_M + 0.3, 0.0, 1.0])) is None
+    # parked on the goal itself: there is no way round to the goal
+    assert go(p, goal, hovering(goal + [0.05, 0.0, 0.0])) is None
+
+
+def test_the_detour_point_avoids_walls_and_other_neighbours():
+    p, goal, c = np.array([-1.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0])
+    # a wall just beside the parked drone on the +y side, and another drone below it
+    world = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3), boxes=[Box((-0.5, 0.3, 0.0), (0.5, 4.0, 3.0))])
+    other = hovering(c + [0.0, 0.0, -0.6])
+    g = go(p, goal, np.concatenate([hovering(c), other]), world)
+    assert g is not None
+    assert world.distance(g.goal[None])[0] >= P.clearance_radius
+    assert np.linalg.norm((g.goal - other[0, 0]) / SEMI) >= 1.1
+    assert g.goal[1] < 0.0  # the free side
+
+
+MAPS = Path(__file__).resolve().parents[1].parent / "shared" / "maps"
+
+
+def test_a_drone_stuck_behind_a_drone_parked_at_its_goal_gets_past():
+    """room.bt, 30 drones, seed 1, t = 7 s: cf27 at rest, cf23 parked at its goal across the narrow way to
+    the attractor. Every solve failed verification for 16 s (fallbacks: the mission took 25 s); a detour
+    point beside cf23 gives verified plans that go."""
+    if not (MAPS / "room.bt").is_file():
+        pytest.skip(f"paper map {MAPS / 'room.bt'} is absent")
+    from agent.octomap_io import load_octomap
+
+    world = load_octomap(MAPS / "room.bt")
+    state = DroneState(7.0, [0.2559855127472686, 1.8736573279596815, 0.3854551251325016])
+    final = [-3.1723858407775216, -4.290591630625666, 0.6732482993035775]
+    guidance = Guidance(goal=[-3.25, -1.85, 0.65], attractor=[-2.75, -1.25, 0.65], final_goal=final)
+    cf23 = Trajectory(coeffs=np.array(CF23_COEFFS), t0=6.9, horizon=3.0)
+    nbs = [Neighbour("cf23", cf23)]
+    before = plan(state, guidance, nbs, world, dataclasses.replace(P, detour_parked=False))
+    assert before.status.is_fallback  # the failure the detour is for (if AM changes, pick a new case)
+    pl = plan(state, guidance, nbs, world, P)
+    assert pl.status is PlanStatus.OK and pl.detour, pl.message
+    assert np.linalg.norm(pl.positions[-1] - state.p) > 0.4
+    t = state.t + np.linspace(0.0, P.horizon_s, K)
+    metric = np.linalg.norm((pl.trajectory.position(t) - cf23.position(t)) / SEMI, axis=1)
+    assert metric[1:].min() >= 1.0 - P.tol_ellipsoid
+    assert world.distance(pl.positions[1:]).min() >= P.drone_radius - P.tol_obstacle
+
+
+# cf23's shared plan at t = 6.9 s (rounded to 0.1 mm): it hovers within 5 cm of its goal.
+CF23_COEFFS = [
+    [-0.1, 1.6134, 0.648],
+    [-0.0919, 1.6062, 0.6523],
+    [-0.0967, 1.599, 0.6558],
+    [-0.1105, 1.5927, 0.6585],
+    [-0.1167, 1.5907, 0.6592],
+    [-0.1363, 1.5871, 0.6602],
+    [-0.1388, 1.5886, 0.6593],
+    [-0.146, 1.5886, 0.659],
+    [-0.1482, 1.589, 0.6587],
+    [-0.148, 1.5895, 0.6585],
+    [-0.1453, 1.5899, 0.6584],
+]
