@@ -36,7 +36,8 @@ RayCast = Callable[[World, Array, Array, Array, float, Array, Array], Array]
 PARKED_M = 0.1  # a neighbour whose shared trajectory stays this close to where it is now is parked (m)
 BLOCK_METRIC = 1.1  # the path passes closer than this (ellipsoid metric) to a parked neighbour: blocked
 DETOUR_METRIC = 1.3  # candidate detour points lie at this ellipsoid metric around the neighbour
-DETOUR_RANGE_M = 2.0  # only neighbours this far along the path matter now (the rest: on later ticks)
+DETOUR_RANGE_M = 2.0  # only neighbours this far along the path matter now (the rest: on later ticks;
+# 4.5 m, the plan's reach, was tried: more detours, longer missions, and room.bt 30 drones seed 6 failed)
 DETOUR_SLOW_MPS = 0.3  # held up: slower than this, or the last solve fell back (planner's trigger)
 OTHERS_METRIC = 1.1  # a candidate must be at least this far (metric) from every other neighbour
 _ANGLES = np.radians(np.arange(0.0, 360.0, 45.0))

@@ -52,6 +52,8 @@ class PlannerParams:
     # Fly to a point beside a parked neighbour that sits across the path instead of pressing against it
     # (`agent.detour`).
     detour_parked: bool = True
+    # At rest after this many solves in a row fell back: centre the free region at the drone (0: never).
+    recover_after_fallbacks: int = 10
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200
@@ -107,6 +109,8 @@ class PlannerParams:
             )
         if self.max_iterations < 1:
             problems.append(f"max_iterations must be >= 1 (got {self.max_iterations})")
+        if self.recover_after_fallbacks < 0:
+            problems.append(f"recover_after_fallbacks must be >= 0 (got {self.recover_after_fallbacks})")
         for name in ("w_goal", "w_goal_near", "w_smooth", "rho_init", "rho_max", "residual_threshold"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):

@@ -309,6 +309,22 @@ def _plan(
         around = detour(state.p, guidance, xi_all, world, params, box_lo, box_hi, _clearance_in_box)
         if around is not None:
             guidance, detoured = around, "detour beside a parked neighbour"
+    if (
+        not detoured
+        and params.recover_after_fallbacks > 0
+        and previous is not None
+        and previous.fallbacks >= params.recover_after_fallbacks
+        and float(np.linalg.norm(state.v)) < DETOUR_SLOW_MPS
+        and float(np.linalg.norm(guidance.attractor - state.p)) > _EPS
+    ):
+        # Stuck: at rest, and every solve for a while fell back. Centre the free region at the drone this
+        # time. A star-shaped region around an attractor metres away can leave no way through a crowd near
+        # the drone (bookstore.bt, 50 drones, seed 7: a drone failed every solve for 57 s at rest, 6.6 m from
+        # its visible goal among 8 hovering neighbours; centred at the drone, the same solve converged in 61
+        # iterations). Only then: while a drone flies on its previous plan, the attractor's region is the
+        # better one (on the paper maps, recovering after every fallback, or after 5 in a row whatever the
+        # speed, lengthened missions: room 50 seed 4 17.7 -> 36.1 s).
+        guidance = Guidance(goal=guidance.goal, attractor=state.p, final_goal=guidance.final_goal)
     # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
     # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
     # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
@@ -497,6 +513,7 @@ def _plan(
         warm=(rho.copy(), lam_c.copy()) if status in (PlanStatus.OK, PlanStatus.UNCONVERGED) else None,
         message=message,
         detour=bool(detoured) and status in (PlanStatus.OK, PlanStatus.UNCONVERGED),
+        fallbacks=(1 + (previous.fallbacks if previous is not None else 0)) if status.is_fallback else 0,
     )
 
 

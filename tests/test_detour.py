@@ -51,8 +51,10 @@ def test_no_detour_when_the_way_is_clear():
     assert go(p, goal, hovering([0.0, 1.5 * SEMI[1], 1.0])) is None
     # parked behind the drone
     assert go(p, goal, hovering([-1.5, 0.0, 1.0])) is None
-    # parked across the way, but further along it than DETOUR_RANGE_M
-    assert go(p, goal, hovering([-1.0 + DETOUR_RANGE_M + 0.3, 0.0, 1.0])) is None
+    # parked across the way, but further along it than DETOUR_RANGE_M (and just within it: a detour)
+    far_p, far_goal = np.array([-3.5, 0.0, 1.0]), np.array([3.5, 0.0, 1.0])
+    assert go(far_p, far_goal, hovering([-3.5 + DETOUR_RANGE_M + 0.3, 0.0, 1.0])) is None
+    assert go(far_p, far_goal, hovering([-3.5 + DETOUR_RANGE_M - 0.3, 0.0, 1.0])) is not None
     # parked on the goal itself: there is no way round to the goal
     assert go(p, goal, hovering(goal + [0.05, 0.0, 0.0])) is None
 
@@ -111,3 +113,50 @@ CF23_COEFFS = [
     [-0.148, 1.5895, 0.6585],
     [-0.1453, 1.5899, 0.6584],
 ]
+
+
+def test_after_repeated_fallbacks_the_free_region_is_centred_at_the_drone():
+    """bookstore.bt, 50 drones, seed 7: a drone at rest among hovering neighbours, its goal visible 6.6 m
+    away, failed every solve for 57 s with the free region centred there (the attractor); after
+    `recover_after_fallbacks` fallbacks in a row the planner centres it at the drone, and the same solve
+    converges to a verified plan."""
+    if not (MAPS / "bookstore.bt").is_file():
+        pytest.skip(f"paper map {MAPS / 'bookstore.bt'} is absent")
+    import json
+
+    from agent.octomap_io import load_octomap
+    from agent.types import Plan
+
+    case = json.loads((Path(__file__).parent / "data" / "held_up_in_a_crowd.json").read_text())
+    world = load_octomap(MAPS / "bookstore.bt")
+    state = DroneState(case["state"]["t"], case["state"]["p"])
+    guidance = Guidance.free_space(case["goal"])  # visible: the attractor is the goal
+    nbs = [
+        Neighbour(j, Trajectory(coeffs=np.array(n["coeffs"]), t0=n["t0"], horizon=n["horizon"]))
+        for j, n in case["neighbours"].items()
+    ]
+    hover = Trajectory(coeffs=np.broadcast_to(state.p, (P.degree + 1, 3)).copy(), t0=state.t - 0.1,
+                       horizon=P.horizon_s)
+
+    def previous(fallbacks):
+        status = PlanStatus.FALLBACK_PREVIOUS if fallbacks else PlanStatus.OK
+        return Plan(trajectory=hover, positions=np.zeros((K, 3)), status=status, iterations=200,
+                    residuals={}, solve_time_ms=0.0, fallbacks=fallbacks)
+
+    on = dataclasses.replace(P, detour_parked=False)  # (a detour also gets this drone going)
+    n = on.recover_after_fallbacks
+    after_ok = plan(state, guidance, nbs, world, on, previous(0))
+    assert after_ok.status.is_fallback and after_ok.fallbacks == 1  # the failure (if AM changes: a new case)
+    again = plan(state, guidance, nbs, world, on, previous(n - 1))  # not yet
+    assert again.status.is_fallback and again.fallbacks == n
+    off = dataclasses.replace(on, recover_after_fallbacks=0)
+    assert plan(state, guidance, nbs, world, off, previous(n)).status.is_fallback
+    pl = plan(state, guidance, nbs, world, on, previous(n))
+    assert pl.fallbacks == 0
+    assert pl.status is PlanStatus.OK, pl.message
+    assert np.linalg.norm(pl.positions[-1] - state.p) > 0.5  # it goes (0.8 m in this plan)
+    t = state.t + np.linspace(0.0, P.horizon_s, K)
+    for nb in nbs:
+        metric = np.linalg.norm((pl.trajectory.position(t) - nb.trajectory.position(t)) / SEMI, axis=1)
+        assert metric[1:].min() >= 1.0 - P.tol_ellipsoid, nb.id
+    assert world.distance(pl.positions[1:]).min() >= P.drone_radius - P.tol_obstacle
