@@ -8,7 +8,9 @@ a drone failed every solve for 16 s, 0.55 m from a neighbour parked at its goal 
 alone: every other one removed, the solve still failed; with a detour point beside it, every one of eight
 candidate sides converged).
 
-So before planning: if a neighbour that is parked (its shared trajectory stays within `PARKED_M`) sits
+So before planning, when the drone is held up (slower than `DETOUR_SLOW_MPS`, its last solve fell back, or
+it is detouring already: the planner decides), if a neighbour that is parked (its shared trajectory stays
+within `PARKED_M`) sits
 across the first stretch of the path (the segment to the attractor, then on to the intermediate goal, up to
 `DETOUR_RANGE_M` ahead), the drone flies to a point beside it instead: eight candidates around the
 neighbour, in the plane across the blocked segment, at ellipsoid metric `DETOUR_METRIC`; the free, visible
@@ -75,7 +77,7 @@ def detour(
 ) -> Guidance | None:
     """Guidance to a point beside the nearest parked neighbour blocking the path, or None (path clear, or
     no usable detour point). ``neighbour_positions``: (N, K, 3) shared trajectories sampled over the
-    horizon; ``clearance(origin, directions, max_range, radius, box_lo, box_hi)``: the planner's ray cast."""
+    horizon; ``clearance``: the planner's ray cast cut by the box [box_lo, box_hi] (see `RayCast`)."""
     if neighbour_positions.shape[0] == 0:
         return None
     semi = np.asarray(params.ellipsoid_semi_axes, dtype=np.float64)
