@@ -40,13 +40,14 @@ BLOCK_METRIC = 1.1  # the path passes closer than this (ellipsoid metric) to a p
 DETOUR_METRIC = 1.3  # candidate detour points lie at this ellipsoid metric around the neighbour
 DETOUR_RANGE_M = 2.0  # only neighbours this far along the path matter now (the rest: on later ticks;
 # 4.5 m, the plan's reach, was tried: more detours, longer missions, and room.bt 30 drones seed 6 failed)
+STUCK_RANGE_M = 4.5  # ... except for a drone stuck at rest (the planner's recovery trigger): the plan's reach
 DETOUR_SLOW_MPS = 0.3  # held up: slower than this, or the last solve fell back (planner's trigger)
 OTHERS_METRIC = 1.1  # a candidate must be at least this far (metric) from every other neighbour
 _ANGLES = np.radians(np.arange(0.0, 360.0, 45.0))
 
 
 def _blocked_leg(
-    a: Array, b: Array, centres: Array, semi: Array, offset: float
+    a: Array, b: Array, centres: Array, semi: Array, offset: float, range_m: float
 ) -> tuple[int, float] | None:
     """The nearest centre (index, path distance from the leg's start + ``offset``) that the segment a->b
     passes within BLOCK_METRIC of, ahead of a; None if none does within range."""
@@ -58,7 +59,7 @@ def _blocked_leg(
     t = np.clip(rel @ seg / length2, 0.0, 1.0)
     gap = np.linalg.norm(rel - t[:, None] * seg, axis=1)
     arc = offset + t * float(np.linalg.norm(b - a))
-    hit = (gap < BLOCK_METRIC) & (t > 0.0) & (arc <= DETOUR_RANGE_M)
+    hit = (gap < BLOCK_METRIC) & (t > 0.0) & (arc <= range_m)
     if not hit.any():
         return None
     j = int(np.flatnonzero(hit)[np.argmin(arc[hit])])
@@ -74,10 +75,12 @@ def detour(
     box_lo: Array,
     box_hi: Array,
     clearance: RayCast,
+    range_m: float = DETOUR_RANGE_M,
 ) -> Guidance | None:
     """Guidance to a point beside the nearest parked neighbour blocking the path, or None (path clear, or
     no usable detour point). ``neighbour_positions``: (N, K, 3) shared trajectories sampled over the
-    horizon; ``clearance``: the planner's ray cast cut by the box [box_lo, box_hi] (see `RayCast`)."""
+    horizon; ``clearance``: the planner's ray cast cut by the box [box_lo, box_hi] (see `RayCast`);
+    ``range_m``: how far along the path a parked neighbour counts."""
     if neighbour_positions.shape[0] == 0:
         return None
     semi = np.asarray(params.ellipsoid_semi_axes, dtype=np.float64)
@@ -92,12 +95,12 @@ def detour(
     found: tuple[int, float, Array, Array] | None = None
     offset = 0.0
     for a, b in legs:
-        hit = _blocked_leg(a, b, centres, semi, offset)
+        hit = _blocked_leg(a, b, centres, semi, offset, range_m)
         if hit is not None:
             found = (hit[0], hit[1], a, b)
             break
         offset += float(np.linalg.norm(b - a))
-        if offset > DETOUR_RANGE_M:
+        if offset > range_m:
             break
     if found is None:
         return None

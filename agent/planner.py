@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent import bernstein
-from agent.detour import DETOUR_SLOW_MPS, detour
+from agent.detour import DETOUR_RANGE_M, DETOUR_SLOW_MPS, STUCK_RANGE_M, detour
 from agent.errors import PlannerInputError
 from agent.params import PlannerParams
 from agent.types import DroneState, Guidance, Neighbour, Plan, PlanStatus, Trajectory
@@ -301,29 +301,33 @@ def _plan(
     xi_all = sample_neighbours(neighbours, times, near=state.p, within=within)  # (N', K, 3)
     lo, hi = world.bounds
     box_lo, box_hi = lo + params.drone_radius, hi - params.drone_radius
-    # A drone held up behind a neighbour parked across its path (or already detouring round one) flies to a
-    # point beside it instead (`agent.detour`).
-    detoured = ""
-    held_up = previous is not None and (previous.detour or previous.status.is_fallback)
-    if params.detour_parked and (held_up or float(np.linalg.norm(state.v)) < DETOUR_SLOW_MPS):
-        around = detour(state.p, guidance, xi_all, world, params, box_lo, box_hi, _clearance_in_box)
-        if around is not None:
-            guidance, detoured = around, "detour beside a parked neighbour"
-    if (
-        not detoured
+    # A drone held up behind a neighbour parked across its path (slow, or its last solve fell back, or already
+    # detouring round one) flies to a point beside it instead (`agent.detour`). Stuck -- at rest, and every
+    # solve for a while fell back -- parked neighbours further along the path count too.
+    slow = float(np.linalg.norm(state.v)) < DETOUR_SLOW_MPS
+    stuck = (
+        slow
         and params.recover_after_fallbacks > 0
         and previous is not None
         and previous.fallbacks >= params.recover_after_fallbacks
-        and float(np.linalg.norm(state.v)) < DETOUR_SLOW_MPS
-        and float(np.linalg.norm(guidance.attractor - state.p)) > _EPS
-    ):
-        # Stuck: at rest, and every solve for a while fell back. Centre the free region at the drone this
-        # time. A star-shaped region around an attractor metres away can leave no way through a crowd near
-        # the drone (bookstore.bt, 50 drones, seed 7: a drone failed every solve for 57 s at rest, 6.6 m from
-        # its visible goal among 8 hovering neighbours; centred at the drone, the same solve converged in 61
-        # iterations). Only then: while a drone flies on its previous plan, the attractor's region is the
-        # better one (on the paper maps, recovering after every fallback, or after 5 in a row whatever the
-        # speed, lengthened missions: room 50 seed 4 17.7 -> 36.1 s).
+    )
+    detoured = ""
+    held_up = previous is not None and (previous.detour or previous.status.is_fallback)
+    if params.detour_parked and (held_up or slow):
+        detour_range = STUCK_RANGE_M if stuck else DETOUR_RANGE_M
+        around = detour(
+            state.p, guidance, xi_all, world, params, box_lo, box_hi, _clearance_in_box, detour_range
+        )
+        if around is not None:
+            guidance, detoured = around, "detour beside a parked neighbour"
+    if not detoured and stuck and float(np.linalg.norm(guidance.attractor - state.p)) > _EPS:
+        # Stuck, and no detour: centre the free region at the drone this time. A star-shaped region around an
+        # attractor metres away can leave no way through a crowd near the drone (bookstore.bt, 50 drones, seed
+        # 7: a drone failed every solve for 57 s at rest, 6.6 m from its visible goal among 8 hovering
+        # neighbours; centred at the drone, the same solve converged in 61 iterations). Only then: while a
+        # drone flies on its previous plan, the attractor's region is the better one (on the paper maps,
+        # recovering after every fallback, or after 5 in a row whatever the speed, lengthened missions: room
+        # 50 seed 4 17.7 -> 36.1 s).
         guidance = Guidance(goal=guidance.goal, attractor=state.p, final_goal=guidance.final_goal)
     # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
     # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0

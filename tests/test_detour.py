@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.detour import DETOUR_METRIC, DETOUR_RANGE_M, detour
+from agent.detour import DETOUR_METRIC, DETOUR_RANGE_M, STUCK_RANGE_M, detour
 from agent.params import PlannerParams
 from agent.planner import _clearance_in_box, plan
 from agent.types import DroneState, Guidance, Neighbour, PlanStatus, Trajectory
@@ -55,6 +55,10 @@ def test_no_detour_when_the_way_is_clear():
     far_p, far_goal = np.array([-3.5, 0.0, 1.0]), np.array([3.5, 0.0, 1.0])
     assert go(far_p, far_goal, hovering([-3.5 + DETOUR_RANGE_M + 0.3, 0.0, 1.0])) is None
     assert go(far_p, far_goal, hovering([-3.5 + DETOUR_RANGE_M - 0.3, 0.0, 1.0])) is not None
+    # a drone stuck at rest looks further along (the planner passes STUCK_RANGE_M then)
+    beyond = hovering([-3.5 + DETOUR_RANGE_M + 0.8, 0.0, 1.0])
+    g = Guidance(goal=far_goal, attractor=far_goal, final_goal=far_goal)
+    assert detour(far_p, g, beyond, WORLD, P, LO, HI, _clearance_in_box, STUCK_RANGE_M) is not None
     # parked on the goal itself: there is no way round to the goal
     assert go(p, goal, hovering(goal + [0.05, 0.0, 0.0])) is None
 
