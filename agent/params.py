@@ -52,7 +52,8 @@ class PlannerParams:
     # Fly to a point beside a parked neighbour that sits across the path instead of pressing against it
     # (`agent.detour`).
     detour_parked: bool = True
-    # At rest after this many solves in a row fell back: centre the free region at the drone (0: never).
+    # Stuck: at rest after this many solves in a row fell back. Then parked neighbours further along count for
+    # a detour, and without one the free region is centred at the drone (0: never).
     recover_after_fallbacks: int = 10
 
     # Augmented-Lagrangian alternating minimisation.
