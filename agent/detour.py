@@ -22,18 +22,15 @@ like the planner, so every process computes the same detour.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from agent.params import PlannerParams
 from agent.types import Guidance
-from agent.world import World
+from agent.world import World, segment_free
 
 Array = NDArray[np.float64]
-# The planner's ray cast: (world, origin, unit directions, max ranges, radius, box_lo, box_hi) -> reach.
-RayCast = Callable[[World, Array, Array, Array, float, Array, Array], Array]
 
 PARKED_M = 0.1  # a neighbour whose shared trajectory stays this close to where it is now is parked (m)
 BLOCK_METRIC = 1.1  # the path passes closer than this (ellipsoid metric) to a parked neighbour: blocked
@@ -46,24 +43,21 @@ OTHERS_METRIC = 1.1  # a candidate must be at least this far (metric) from every
 _ANGLES = np.radians(np.arange(0.0, 360.0, 45.0))
 
 
-def _blocked_leg(
+def _blocking(
     a: Array, b: Array, centres: Array, semi: Array, offset: float, range_m: float
-) -> tuple[int, float] | None:
-    """The nearest centre (index, path distance from the leg's start + ``offset``) that the segment a->b
-    passes within BLOCK_METRIC of, ahead of a; None if none does within range."""
+) -> tuple[NDArray[np.intp], Array]:
+    """Indices of the centres that the segment a->b passes within BLOCK_METRIC of, ahead of a and within
+    ``range_m`` along the path, and their path distances (``offset`` + distance from a)."""
     seg = (b - a) / semi
     length2 = float(seg @ seg)
     if length2 < 1e-12:
-        return None
+        return np.zeros(0, dtype=np.intp), np.zeros(0)
     rel = (centres - a) / semi
     t = np.clip(rel @ seg / length2, 0.0, 1.0)
     gap = np.linalg.norm(rel - t[:, None] * seg, axis=1)
     arc = offset + t * float(np.linalg.norm(b - a))
-    hit = (gap < BLOCK_METRIC) & (t > 0.0) & (arc <= range_m)
-    if not hit.any():
-        return None
-    j = int(np.flatnonzero(hit)[np.argmin(arc[hit])])
-    return j, float(arc[j])
+    idx = np.flatnonzero((gap < BLOCK_METRIC) & (t > 0.0) & (arc <= range_m))
+    return idx, arc[idx]
 
 
 def detour(
@@ -74,40 +68,36 @@ def detour(
     params: PlannerParams,
     box_lo: Array,
     box_hi: Array,
-    clearance: RayCast,
     range_m: float = DETOUR_RANGE_M,
 ) -> Guidance | None:
     """Guidance to a point beside the nearest parked neighbour blocking the path, or None (path clear, or
     no usable detour point). ``neighbour_positions``: (N, K, 3) shared trajectories sampled over the
-    horizon; ``clearance``: the planner's ray cast cut by the box [box_lo, box_hi] (see `RayCast`);
-    ``range_m``: how far along the path a parked neighbour counts."""
+    horizon; candidates must lie in the box [box_lo, box_hi]; ``range_m``: how far along the path a parked
+    neighbour counts."""
     if neighbour_positions.shape[0] == 0:
         return None
     semi = np.asarray(params.ellipsoid_semi_axes, dtype=np.float64)
     now = neighbour_positions[:, 0]
-    spread = np.abs(neighbour_positions - now[:, None]).max(axis=(1, 2))
-    parked = np.flatnonzero(spread < PARKED_M)
-    if parked.size == 0:
-        return None
-    centres = now[parked]
-    # The parked neighbour sitting on the point the drone flies to is not in the way: it is in the goal.
-    legs = ((p, guidance.attractor), (guidance.attractor, guidance.goal))
-    found: tuple[int, float, Array, Array] | None = None
+    found: tuple[int, Array, Array] | None = None
     offset = 0.0
-    for a, b in legs:
-        hit = _blocked_leg(a, b, centres, semi, offset, range_m)
-        if hit is not None:
-            found = (hit[0], hit[1], a, b)
-            break
+    for a, b in ((p, guidance.attractor), (guidance.attractor, guidance.goal)):
+        idx, arc = _blocking(a, b, now, semi, offset, range_m)
+        if idx.size:  # of those in the way, the parked ones (checked only for them: most calls find none)
+            spread = np.abs(neighbour_positions[idx] - now[idx, None]).max(axis=(1, 2))
+            parked = spread < PARKED_M
+            if parked.any():
+                found = (int(idx[parked][np.argmin(arc[parked])]), a, b)
+                break
         offset += float(np.linalg.norm(b - a))
         if offset > range_m:
             break
     if found is None:
         return None
-    j, _, a, b = found
-    c = centres[j]
+    j, a, b = found
+    c = now[j]
     if np.linalg.norm((b - c) / semi) < BLOCK_METRIC:
-        return None  # the neighbour is parked on the leg's end (a goal it cannot leave): no way around it
+        # Parked on the point the drone flies to (a goal it will not leave): not in the way but in the goal.
+        return None
     d = (b - a) / np.linalg.norm(b - a)
     u = np.cross(d, np.array([0.0, 0.0, 1.0]))
     if np.linalg.norm(u) < 1e-6:  # a vertical leg: any horizontal axis
@@ -120,20 +110,17 @@ def detour(
     r = params.clearance_radius
     ok = np.all((cand >= box_lo) & (cand <= box_hi), axis=1)
     ok &= world.distance(cand) >= r
-    others = np.delete(now, parked[j], axis=0)
+    others = np.delete(now, j, axis=0)
     if others.shape[0]:
         metric = np.linalg.norm((cand[:, None] - others[None]) / semi, axis=2).min(axis=1)
         ok &= metric >= OTHERS_METRIC
     if not ok.any():
         return None
     cand = cand[ok]
-    to_q = cand - p
-    dist_q = np.maximum(np.linalg.norm(to_q, axis=1), 1e-9)
-    reach = clearance(world, p, to_q / dist_q[:, None], dist_q, r, box_lo, box_hi)
-    visible = reach >= dist_q - params.residual_threshold
+    visible = segment_free(world, np.broadcast_to(p, cand.shape), cand, r, tol=params.residual_threshold)
     if not visible.any():
         return None
-    cost = dist_q + np.linalg.norm(b - cand, axis=1)
+    cost = np.linalg.norm(cand - p, axis=1) + np.linalg.norm(b - cand, axis=1)
     cost[~visible] = math.inf
     q = cand[int(np.argmin(cost))]
     return Guidance(goal=q, attractor=p.copy(), final_goal=guidance.final_goal)

@@ -311,15 +311,13 @@ def _plan(
         and previous is not None
         and previous.fallbacks >= params.recover_after_fallbacks
     )
-    detoured = ""
+    detoured = False
     held_up = previous is not None and (previous.detour or previous.status.is_fallback)
     if params.detour_parked and (held_up or slow):
         detour_range = STUCK_RANGE_M if stuck else DETOUR_RANGE_M
-        around = detour(
-            state.p, guidance, xi_all, world, params, box_lo, box_hi, _clearance_in_box, detour_range
-        )
+        around = detour(state.p, guidance, xi_all, world, params, box_lo, box_hi, detour_range)
         if around is not None:
-            guidance, detoured = around, "detour beside a parked neighbour"
+            guidance, detoured = around, True
     if not detoured and stuck and float(np.linalg.norm(guidance.attractor - state.p)) > _EPS:
         # Stuck, and no detour: centre the free region at the drone this time. A star-shaped region around an
         # attractor metres away can leave no way through a crowd near the drone (bookstore.bt, 50 drones, seed
@@ -488,7 +486,7 @@ def _plan(
     positions = B.W @ coeffs
     check = verify(positions, B.Wd @ coeffs, B.Wdd @ coeffs, xi_all, world, params)
     status = PlanStatus.OK if converged else PlanStatus.UNCONVERGED
-    message = detoured
+    message = "detour beside a parked neighbour" if detoured else ""
     if not check.ok and retry and np.linalg.norm(guidance.goal - guidance.attractor) > _EPS:
         # AM can fail to converge towards a far intermediate goal with a neighbour parked right across the
         # way (room.bt, 30 drones, seed 8: a drone hovered on fallbacks for 50 s, 0.35 m from a drone at its
@@ -516,7 +514,7 @@ def _plan(
         neighbours_used=n_nb,
         warm=(rho.copy(), lam_c.copy()) if status in (PlanStatus.OK, PlanStatus.UNCONVERGED) else None,
         message=message,
-        detour=bool(detoured) and status in (PlanStatus.OK, PlanStatus.UNCONVERGED),
+        detour=detoured and status in (PlanStatus.OK, PlanStatus.UNCONVERGED),
         fallbacks=(1 + (previous.fallbacks if previous is not None else 0)) if status.is_fallback else 0,
     )
 

@@ -19,6 +19,7 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from agent.params import PlannerParams
 from agent.types import DroneState, PlanStatus, Trajectory
 from agent.world import World
 from sim.checks import CollisionEvent, CollisionKind, SafetyMonitor, SafetyParams, first_within
@@ -26,7 +27,7 @@ from sim.dynamics import DynamicsModel, PointMassParams, evaluate_plans, point_m
 
 Array = NDArray[np.float64]
 
-DEFAULT_DT = 0.1  # s, the planning period (the planner's default replan_period_s)
+DEFAULT_DT = PlannerParams().replan_period_s  # s, the planning period: the planner's default, not a copy
 MAX_STEP_S = 0.015  # the integration (and checking) step never exceeds this, whatever the planning period
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from agent.detour import DETOUR_METRIC, DETOUR_RANGE_M, STUCK_RANGE_M, detour
 from agent.params import PlannerParams
-from agent.planner import _clearance_in_box, plan
+from agent.planner import plan
 from agent.types import DroneState, Guidance, Neighbour, PlanStatus, Trajectory
 from agent.world import AnalyticWorld, Box
 
@@ -27,7 +27,7 @@ def hovering(at, n=K):
 
 def go(p, goal, xi, world=WORLD):
     g = Guidance(goal=goal, attractor=goal, final_goal=goal)
-    return detour(np.asarray(p, float), g, xi, world, P, LO, HI, _clearance_in_box)
+    return detour(np.asarray(p, float), g, xi, world, P, LO, HI)
 
 
 def test_a_neighbour_parked_across_the_way_gives_a_free_visible_point_beside_it():
@@ -58,7 +58,7 @@ def test_no_detour_when_the_way_is_clear():
     # a drone stuck at rest looks further along (the planner passes STUCK_RANGE_M then)
     beyond = hovering([-3.5 + DETOUR_RANGE_M + 0.8, 0.0, 1.0])
     g = Guidance(goal=far_goal, attractor=far_goal, final_goal=far_goal)
-    assert detour(far_p, g, beyond, WORLD, P, LO, HI, _clearance_in_box, STUCK_RANGE_M) is not None
+    assert detour(far_p, g, beyond, WORLD, P, LO, HI, STUCK_RANGE_M) is not None
     # parked on the goal itself: there is no way round to the goal
     assert go(p, goal, hovering(goal + [0.05, 0.0, 0.0])) is None
 
