@@ -157,7 +157,9 @@ class Verification:
     ok: bool
     worst: float  # largest constraint violation beyond tolerance, in the constraint's units (0 if ok)
     reasons: tuple[str, ...]
-    first_unsafe: int = 1 << 30  # first sample index with an inter-agent or obstacle violation (none: large)
+    # First sample index with an inter-agent, obstacle, workspace-bounds or speed violation (none: large). (A
+    # plan over the speed limit cannot be tracked, and one leaving the bounds hits a wall, floor or ceiling.)
+    first_unsafe: int = 1 << 30
 
 
 def verify(
@@ -182,6 +184,8 @@ def verify(
     if speed > params.v_max + params.tol_speed:
         reasons.append(f"speed {speed:.3f} > {params.v_max}")
         worst = max(worst, speed - params.v_max)
+        over = np.linalg.norm(v, axis=1) > params.v_max + params.tol_speed
+        first_unsafe = min(first_unsafe, 1 + int(np.argmax(over)))
     thrust = np.linalg.norm(a + np.array([0.0, 0.0, g]), axis=1)
     f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
     if thrust.size and (thrust.max() > f_hi + params.tol_thrust or thrust.min() < f_lo - params.tol_thrust):
@@ -205,10 +209,12 @@ def verify(
         first_unsafe = min(first_unsafe, 1 + int(np.argmax(dist[1:] < floor_o)))
     lo, hi = world.bounds
     r = params.drone_radius
-    out = np.maximum((lo + r) - p, p - (hi - r)).max(initial=-np.inf)
+    excess = np.maximum((lo + r) - p, p - (hi - r))  # (K-1, 3)
+    out = excess.max(initial=-np.inf)
     if out > params.tol_bounds:
         reasons.append(f"outside bounds by {out:.3f}")
         worst = max(worst, float(out))
+        first_unsafe = min(first_unsafe, 1 + int(np.argmax(excess.max(axis=1) > params.tol_bounds)))
     return Verification(ok=not reasons, worst=worst, reasons=tuple(reasons), first_unsafe=first_unsafe)
 
 

@@ -14,7 +14,7 @@ from agent import bernstein
 from agent.core import AgentCore
 from agent.errors import PlannerInputError
 from agent.params import PlannerParams
-from agent.planner import braking_trajectory, plan, sample_neighbours
+from agent.planner import braking_trajectory, plan, sample_neighbours, verify
 from agent.types import DroneState, Guidance, Neighbour, Plan, PlanStatus, Trajectory
 from agent.world import AnalyticWorld, Box, empty_world
 from sim.core import DroneSpec, Simulator
@@ -351,3 +351,30 @@ def test_drone_behind_a_parked_neighbour_plans_a_way_past():
     assert around.status is PlanStatus.OK and around.detour, around.message
     assert np.linalg.norm(around.positions[-1] - state.p) > 0.3
     assert not independent_check(around, state, [parked], world, P)
+
+
+def test_verify_dates_the_first_unsafe_sample_of_every_kind_that_makes_a_plan_unflyable():
+    """`first_unsafe` (which of the unverified candidates is flown when none verifies: the one that stays safe
+    longest) counts leaving the workspace and exceeding the speed limit, not only neighbours and obstacles --
+    a candidate out of bounds at sample 3 is not "safe" until a neighbour conflict at sample 30."""
+    p = PlannerParams()
+    world = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3))
+    K = p.num_samples
+    pos = np.tile([0.0, 0.0, 1.0], (K, 1))
+    vel, acc = np.zeros((K, 3)), np.zeros((K, 3))
+    none = np.zeros((0, K, 3))
+    clean = verify(pos, vel, acc, none, world, p)
+    assert clean.ok and clean.first_unsafe > K
+    out = pos.copy()
+    out[7:, 2] = 2.95  # above the ceiling less the drone radius from sample 7 on
+    ver = verify(out, vel, acc, none, world, p)
+    assert not ver.ok and ver.first_unsafe == 7
+    fast = vel.copy()
+    fast[12, 0] = p.v_max + 0.5
+    ver = verify(pos, fast, acc, none, world, p)
+    assert not ver.ok and ver.first_unsafe == 12
+    # a neighbour conflict at sample 30 and too fast at sample 12: 12 comes first
+    nb = np.tile([5.0, 0.0, 1.0], (K, 1))[None].copy()
+    nb[0, 30] = [0.05, 0.0, 1.0]
+    assert verify(pos, vel, acc, nb, world, p).first_unsafe == 30
+    assert verify(pos, fast, acc, nb, world, p).first_unsafe == 12
