@@ -55,6 +55,12 @@ class PlannerParams:
     # Stuck: at rest after this many solves in a row fell back. Then parked neighbours further along count for
     # a detour, and without one the free region is centred at the drone (0: never).
     recover_after_fallbacks: int = 10
+    # Give way: settled within `give_way_radius_m` of its goal, a drone keeps this many times farther from
+    # neighbours on the move (their ellipsoids scaled), so it steps aside for traffic
+    # (`agent.planner.neighbour_semi_axes`; 1: off). Below 2.1, two drones settled at goals 0.6 m apart
+    # never push each other.
+    give_way_scale: float = 1.5
+    give_way_radius_m: float = 0.15
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200
@@ -90,6 +96,10 @@ class PlannerParams:
             problems.append(f"replan_period_s must be positive (got {self.replan_period_s})")
         if not 1 <= self.goal_samples <= self.num_samples:
             problems.append(f"goal_samples must be in [1, num_samples] (got {self.goal_samples})")
+        if not (self.give_way_scale >= 1.0 and math.isfinite(self.give_way_scale)):
+            problems.append(f"give_way_scale must be a finite number >= 1 (got {self.give_way_scale})")
+        if not (self.give_way_radius_m >= 0 and math.isfinite(self.give_way_radius_m)):
+            problems.append(f"give_way_radius_m must be a finite number >= 0 (got {self.give_way_radius_m})")
         if not self.v_max > 0:
             problems.append(f"v_max must be positive (got {self.v_max})")
         if not 0 <= self.f_min_g < 1 < self.f_max_g:

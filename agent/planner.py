@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent import bernstein
-from agent.detour import DETOUR_RANGE_M, DETOUR_SLOW_MPS, STUCK_RANGE_M, detour
+from agent.detour import DETOUR_RANGE_M, DETOUR_SLOW_MPS, PARKED_M, STUCK_RANGE_M, detour
 from agent.errors import PlannerInputError
 from agent.params import PlannerParams
 from agent.types import DroneState, Guidance, Neighbour, Plan, PlanStatus, Trajectory
@@ -218,12 +218,42 @@ def verify(
     return Verification(ok=not reasons, worst=worst, reasons=tuple(reasons), first_unsafe=first_unsafe)
 
 
+def neighbour_semi_axes(
+    p: Array, final_goal: Array, neighbour_positions: Array, params: PlannerParams
+) -> Array:
+    """Semi-axes (N, 3) of the ellipsoid the drone keeps out of around each neighbour: the buffered ellipsoid,
+    scaled by `give_way_scale` for the neighbours on the move while the drone is settled at its goal.
+
+    Giving way: a drone that has arrived hovers where others may have to pass, and AM alone never moves it
+    -- the others' plans keep clear of it, so its constraints stay satisfied where it is, while they press
+    against its ellipsoid and crawl round it. Settled (within `give_way_radius_m` of its goal), it keeps
+    farther from every neighbour whose shared plan is not parked, so it steps aside as one comes near and
+    returns when it has gone. Parked neighbours (shared plan within `PARKED_M`) keep the usual ellipsoid:
+    drones settled at goals 0.6 m apart must not push each other off. Only the drone that gives way solves
+    with the larger ellipsoid; its plan is verified against the usual one."""
+    semi = np.asarray(params.ellipsoid_semi_axes, dtype=np.float64)
+    n = neighbour_positions.shape[0]
+    out = np.broadcast_to(semi, (n, 3))
+    if n == 0 or params.give_way_scale == 1.0:
+        return out
+    if float(np.linalg.norm(p - final_goal)) >= params.give_way_radius_m:
+        return out
+    spread = np.linalg.norm(neighbour_positions - neighbour_positions[:, :1], axis=2).max(axis=1)
+    moving = spread >= PARKED_M
+    if not moving.any():
+        return out
+    out = out.copy()
+    out[moving] *= params.give_way_scale
+    return out
+
+
 def ellipsoid_floor(p0: Array, neighbour_positions: Array, semi: Array, params: PlannerParams) -> Array:
-    """Lower bound (N, K) on the ellipsoid metric per neighbour and sample (1 unless already inside)."""
+    """Lower bound (N, K) on the ellipsoid metric per neighbour and sample (1 unless already inside); `semi`:
+    the semi-axes (3,), or per neighbour (N, 3)."""
     n, k = neighbour_positions.shape[:2]
     if n == 0:
         return np.ones((0, k))
-    m0 = np.linalg.norm((p0 - neighbour_positions[:, 0]) / semi, axis=1)
+    m0 = np.linalg.norm((p0 - neighbour_positions[:, 0]) / semi, axis=-1)
     deficit = np.maximum(1.0 - m0, 0.0)
     decay = (1.0 - params.ellipsoid_recovery) ** np.arange(k)
     return 1.0 - deficit[:, None] * decay[None, :]
@@ -336,8 +366,9 @@ def _plan(
     # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
     # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
     # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
-    nb_floor = ellipsoid_floor(state.p, xi_all, semi, params)  # (N, K)
-    reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi.max()
+    semi_nb = neighbour_semi_axes(state.p, guidance.final_goal, xi_all, params)  # (N, 3)
+    nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
+    reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi_nb.max(initial=float(semi.max()))
     rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1)
     nb_j, nb_k = np.nonzero(rows)
     xi = xi_all[:, 1:][nb_j, nb_k]  # (R, 3) neighbour positions of the kept rows
@@ -375,7 +406,7 @@ def _plan(
     offs = np.vstack([vel_fix, acc_fix_g, pos_fix, pos_fix[nb_k]])
     C = np.vstack([np.zeros((2 * k1, 3)), np.broadcast_to(p_r, (k1, 3)), xi])
     S = np.ones_like(C)
-    S[3 * k1 :] = semi
+    S[3 * k1 :] = semi_nb[nb_j]
     inv_S = 1.0 / S
     lo_r = np.concatenate([np.zeros(k1), np.full(k1, f_lo), np.zeros(k1), nb_floor[:, 1:][nb_j, nb_k]])
     hi_r = np.concatenate(
