@@ -199,10 +199,12 @@ def test_killed_agent_is_reported_and_the_run_ends_cleanly(tmp_path: Path) -> No
 
 
 def test_sigint_stops_everything_quickly(tmp_path: Path) -> None:
-    scenario = ring_scenario(tmp_path / "ring4.yaml", 4, 1.2, "empty", 60.0)
+    # Realtime, so that the run is surely still flying when the signal comes: a 4-drone lockstep run finishes
+    # its few seconds of sim time in about a second of wall time, and a loaded machine can let it end first.
+    scenario = ring_scenario(tmp_path / "ring4.yaml", 4, 2.5, "empty", 60.0)
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
-        supervisor_cmd(scenario, run_dir),
+        supervisor_cmd(scenario, run_dir, "--mode", "realtime"),
         env=env(),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
