@@ -198,13 +198,19 @@ def test_killed_agent_is_reported_and_the_run_ends_cleanly(tmp_path: Path) -> No
     assert_no_orphans(run_dir)
 
 
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_stops_everything_quickly(tmp_path: Path) -> None:
-    # Realtime, so that the run is surely still flying when the signal comes: a 4-drone lockstep run finishes
-    # its few seconds of sim time in about a second of wall time, and a loaded machine can let it end first.
-    scenario = ring_scenario(tmp_path / "ring4.yaml", 4, 2.5, "empty", 60.0)
+    scenario = ring_scenario(tmp_path / "ring4.yaml", 4, 1.2, "empty", 60.0)
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
-        supervisor_cmd(scenario, run_dir, "--mode", "realtime"),
+        supervisor_cmd(scenario, run_dir),
+        # The supervisor as started from a terminal. A process started in the background by a shell without
+        # job control (`(cmd &)`, as CI may be launched) inherits SIGINT ignored, and Python -- like any
+        # program -- keeps it so; the supervisor would then rightly fly on, and this test would fail.
+        preexec_fn=_sigint_default,
         env=env(),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
