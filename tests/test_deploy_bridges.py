@@ -3,8 +3,8 @@ hardware bridge over real zenoh on loopback, flying four protocol-level fake veh
 same flight test a lab runs against real drones, and the same scenario flown with ``--backend sim``.
 
 Must show: every drone lands at its goal; the hardware runs fly where the sim run flies (>= 95 % of path
-samples within 0.15 m: met for lanes4, met for the cross4 crossing in 16 of 17 runs (an expected failure
-in the other, see its test); for the swap4 crossing an expected failure, see its test);
+samples within 0.15 m: met for lanes4, met for the cross4 crossing in most runs (an expected failure in
+the others, see its test); for the swap4 crossing an expected failure, see its test);
 a vehicle that never answers, answers garbage or drops out mid-flight is reported and left out while the rest
 of the swarm flies on safely, and nothing hangs (every run is bounded in wall time).
 """
@@ -191,10 +191,11 @@ def test_four_drone_crossing_lands_at_goals_and_matches_the_sim(
     """Crossing traffic with the encounters decided by the geometry (deploy/configs/cross4.yaml: two head-on
     pairs, right-hand offsets that put each pair inside the planner's ellipsoid, staggered arrivals): landed
     at the goals, no collision (asserted); within 0.15 m of the sim for >= 95 % of samples in most runs (100
-    %), not in all: 16 of 17 runs on this machine (mavlink 6/6, crazyflie 10/11); in the other, one drone
-    took another manoeuvre (dived 0.5 m) and the run compared at 78 %. Realtime timing noise (exchange p99
-    ~70 ms against the 75 ms replan period, CPU stalls) can still tip a deconfliction that 1-2 cm start
-    errors and one-period start offsets in lockstep never tip. Such a run is an expected failure with its
+    %), not in all: 16 of 17 runs on this machine in session 2 (mavlink 6/6, crazyflie 10/11; in the other,
+    one drone took another manoeuvre, dived 0.5 m, and the run compared at 78 %), 20 of 24 in sessions 4-5
+    (two of the misses compared at 80 and 84 %). Realtime timing noise (in session 2, exchange p99 ~70 ms
+    against the then 75 ms replan period; CPU stalls) can still tip a deconfliction that 1-2 cm start errors
+    and one-period start offsets in lockstep never tip. Such a run is an expected failure with its
     figure, not a pass (deploy/README.md, "cross4")."""
     results, run_dir, wall = fly_hardware(backend, "cross4", tmp_path)
     assert results["success"] and results["backend"] == backend
