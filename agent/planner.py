@@ -8,7 +8,7 @@ Each quadratic constraint is written in polar form (AMSwarm, AMSwarmX Sec. III):
 
     velocity     v_k            = d_v  w(alpha, beta),   0      <= d_v <= v_max
     thrust       a_k + g e_z    = d_a  w(alpha, beta),   f_min  <= d_a <= f_max
-    inter-agent  p_k - xi_jk    = d_ij S w(alpha, beta), 1      <= d_ij            (S = diag of semi-axes)
+    inter-agent  p_k - xi_jk    = d_ij S w(alpha, beta), 1      <= d_ij            (S_j = diag of semi-axes)
     obstacles    p_k - p_r      = d_o  w(alpha, beta),   0      <= d_o <= d*(alpha, beta)
     bounds       lo + r <= p_k <= hi - r
 
@@ -16,6 +16,9 @@ with w(alpha, beta) = (cos alpha sin beta, sin alpha sin beta, cos beta). For fi
 have closed forms (step 1 and 2 of the paper: the angles of the current point, the length clipped to its
 interval), for fixed angles and lengths X solves a linear system (step 3), then multipliers and penalties are
 updated (step 4). Steps 1-2 together are the projection of (A X + o + lambda / rho) onto the constraint set.
+
+S_j is the buffered ellipsoid, larger for neighbours on the move while the drone is settled at its goal
+(giving way: `neighbour_semi_axes`); plans are always verified against the buffered ellipsoid itself.
 """
 
 from __future__ import annotations
