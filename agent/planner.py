@@ -205,7 +205,10 @@ def verify(
             worst = max(worst, float(short))
             first_unsafe = min(first_unsafe, 1 + int(np.argmax(deficit > 0)))
     dist = world.distance(positions)
-    floor_o = min(params.drone_radius, float(dist[0])) - params.tol_obstacle
+    # The sim counts a sample closer than the drone radius as a collision: no tolerance on that side. Only a
+    # drone already closer than that (pushed there) gets `tol_obstacle` below where it is now.
+    d0 = float(dist[0])
+    floor_o = params.drone_radius if d0 >= params.drone_radius else d0 - params.tol_obstacle
     if dist[1:].size and dist[1:].min() < floor_o:
         reasons.append(f"obstacle distance {dist[1:].min():.3f} < {params.drone_radius}")
         worst = max(worst, floor_o - float(dist[1:].min()))

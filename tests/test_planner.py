@@ -378,3 +378,27 @@ def test_verify_dates_the_first_unsafe_sample_of_every_kind_that_makes_a_plan_un
     nb[0, 30] = [0.05, 0.0, 1.0]
     assert verify(pos, vel, acc, nb, world, p).first_unsafe == 30
     assert verify(pos, fast, acc, nb, world, p).first_unsafe == 12
+
+
+def test_verify_accepts_no_sample_closer_to_an_obstacle_than_the_sim_would_call_a_collision():
+    """The sim counts a drone centre closer than the drone radius to an obstacle as a collision, so a verified
+    plan must keep every sample at least that far (no tolerance on that side). A drone already closer than the
+    radius (pushed there) may not get more than `tol_obstacle` worse than where it is."""
+    p = PlannerParams()
+    r = p.drone_radius
+    world = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3), boxes=[Box((1.0, -1.0, 0.0), (2.0, 1.0, 3.0))])
+    K = p.num_samples
+    vel, acc = np.zeros((K, 3)), np.zeros((K, 3))
+    none = np.zeros((0, K, 3))
+
+    def with_sample_at(gap, start_gap=0.5):
+        pos = np.tile([1.0 - start_gap, 0.0, 1.0], (K, 1))
+        pos[20] = [1.0 - gap, 0.0, 1.0]
+        return verify(pos, vel, acc, none, world, p)
+
+    assert with_sample_at(r + 0.001).ok
+    grazing = with_sample_at(r - 0.004)  # within the old tolerance (0.01 m), but a collision for the sim
+    assert not grazing.ok and grazing.first_unsafe == 20
+    # already 0.08 m from the wall: up to tol_obstacle closer still verifies, more does not
+    assert with_sample_at(0.08 - 0.5 * p.tol_obstacle, start_gap=0.08).ok
+    assert not with_sample_at(0.08 - 2.0 * p.tol_obstacle, start_gap=0.08).ok
