@@ -81,7 +81,7 @@ class PlannerParams:
     tol_speed: float = 0.02
     tol_thrust: float = 0.05
     tol_ellipsoid: float = 0.02  # >= residual_threshold / min(semi-axis): what AM convergence guarantees
-    tol_obstacle: float = 0.01
+    tol_obstacle: float = 0.01  # only for a drone already inside the drone radius (never below it otherwise)
     tol_bounds: float = 0.01
 
     def __post_init__(self) -> None:
