@@ -14,8 +14,8 @@ within `PARKED_M`) sits across the first stretch of the path (the segment to the
 intermediate goal, up to `DETOUR_RANGE_M` ahead, `STUCK_RANGE_M` for a drone stuck at rest), the drone
 flies to a point beside it instead: eight candidates around the neighbour, in the plane across the blocked
 segment, at ellipsoid metric `DETOUR_METRIC`; the free, visible one of the shortest way on is taken, with the
-free region centred at the drone. Once the drone is beside
-the neighbour the path is clear again and the normal guidance takes over. A pure function of its inputs,
+free region centred at the drone. Once the drone is beside the neighbour the path is clear again and the
+normal guidance takes over. A pure function of its inputs,
 like the planner, so every process computes the same detour.
 """
 

@@ -183,12 +183,12 @@ def verify(
     worst = 0.0
     first_unsafe = 1 << 30
     p, v, a = positions[1:], velocities[1:], accelerations[1:]
-    speed = np.linalg.norm(v, axis=1).max(initial=0.0)
+    speeds = np.linalg.norm(v, axis=1)
+    speed = speeds.max(initial=0.0)
     if speed > params.v_max + params.tol_speed:
         reasons.append(f"speed {speed:.3f} > {params.v_max}")
         worst = max(worst, speed - params.v_max)
-        over = np.linalg.norm(v, axis=1) > params.v_max + params.tol_speed
-        first_unsafe = min(first_unsafe, 1 + int(np.argmax(over)))
+        first_unsafe = min(first_unsafe, 1 + int(np.argmax(speeds > params.v_max + params.tol_speed)))
     thrust = np.linalg.norm(a + np.array([0.0, 0.0, g]), axis=1)
     f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
     if thrust.size and (thrust.max() > f_hi + params.tol_thrust or thrust.min() < f_lo - params.tol_thrust):
@@ -245,6 +245,9 @@ def neighbour_semi_axes(
     if float(np.linalg.norm(p - final_goal)) >= params.give_way_radius_m:
         return out
     spread = np.linalg.norm(neighbour_positions - neighbour_positions[:, :1], axis=2).max(axis=1)
+    # Euclidean spread here, per-axis in `agent.detour` (a neighbour whose spread straddles PARKED_M counts as
+    # moving here and parked there). One shared test would change trajectories (the 50-drone bookstore
+    # digest), so unifying them is left to a measured change.
     moving = spread >= PARKED_M
     if not moving.any():
         return out
