@@ -192,8 +192,8 @@ def test_four_drone_crossing_lands_at_goals_and_matches_the_sim(
     pairs, right-hand offsets that put each pair inside the planner's ellipsoid, staggered arrivals): landed
     at the goals, no collision (asserted); within 0.15 m of the sim for >= 95 % of samples in most runs (100
     %), not in all: 16 of 17 runs on this machine in session 2 (mavlink 6/6, crazyflie 10/11; in the other,
-    one drone took another manoeuvre, dived 0.5 m, and the run compared at 78 %), 20 of 24 in sessions 4-5
-    (two of the misses compared at 80 and 84 %). Realtime timing noise (in session 2, exchange p99 ~70 ms
+    one drone took another manoeuvre, dived 0.5 m, and the run compared at 78 %), 25 of 32 in sessions 4-5
+    (the misses seen compared at 65-85 %). Realtime timing noise (in session 2, exchange p99 ~70 ms
     against the then 75 ms replan period; CPU stalls) can still tip a deconfliction that 1-2 cm start errors
     and one-period start offsets in lockstep never tip. Such a run is an expected failure with its
     figure, not a pass (deploy/README.md, "cross4")."""
