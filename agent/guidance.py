@@ -554,24 +554,21 @@ class Guide:
         """
         q = np.asarray(p, dtype=np.float64).reshape(3)
         clear = self._is_clear(q)
+        # Goal visible from p: attractor = intermediate goal = goal, whatever the field says (checked first:
+        # a drone at or near its goal -- most of a swarm late in a mission -- needs no path walk).
+        if self._visible(q, self.goal[None], clear)[0]:
+            return Guidance(goal=self.goal, attractor=self.goal, final_goal=self.goal)
         node, _, _ = self._join(q, clear)
         if node is None:
             raise GuidanceError(f"no path from {np.round(q, 3).tolist()} to the goal")
         pts, lengths = self._chain(node, 2.0 * self.lookahead_m)
         lengths = lengths + float(np.linalg.norm(self._centre(node) - q))  # path length from p
 
-        # Attractor p_r: the goal if p sees it, else the last path point within the lookahead that p sees.
-        # One ray cast from p for the goal and the path points, unless the goal is beyond the lookahead: a ray
-        # cast costs (rays x longest ray), so a far goal gets a ray cast of its own.
+        # Attractor p_r: the last path point within the lookahead that p sees.
         near = np.flatnonzero(lengths <= self.lookahead_m)
         if near.size == 0:
             near = np.zeros(1, dtype=np.int64)
-        goal_near = float(np.linalg.norm(self.goal - q)) <= self.lookahead_m
-        targets = np.vstack([self.goal, pts[near]]) if goal_near else self.goal[None]
-        vis = self._visible(q, targets, clear)
-        if vis[0]:  # goal visible from p: attractor = intermediate goal = goal
-            return Guidance(goal=self.goal, attractor=self.goal, final_goal=self.goal)
-        vis = vis[1:] if goal_near else self._visible(q, pts[near], clear)
+        vis = self._visible(q, pts[near], clear)
         a_idx = int(near[np.flatnonzero(vis)[-1]]) if vis.any() else 0
         attractor = pts[a_idx]
 
