@@ -61,6 +61,9 @@ class PlannerParams:
     # never push each other.
     give_way_scale: float = 1.5
     give_way_radius_m: float = 0.15
+    # Settled within `give_way_radius_m` of its goal with no neighbour on the move near it: take the cost's
+    # minimiser when it keeps every constraint strictly, without AM (`agent.planner._settled_plan`).
+    settled_fast_path: bool = True
 
     # Augmented-Lagrangian alternating minimisation.
     max_iterations: int = 200
@@ -130,6 +133,9 @@ class PlannerParams:
             problems.append(f"rho_growth must be >= 1 (got {self.rho_growth})")
         if not 0 < self.rho_relax <= 1:
             problems.append(f"rho_relax must be in (0, 1] (got {self.rho_relax})")
+        for f in dataclasses.fields(self):  # switches: a YAML "off" or "no" given as a string is not False
+            if f.type in ("bool", bool) and not isinstance(getattr(self, f.name), bool):
+                problems.append(f"{f.name} must be true or false (got {getattr(self, f.name)!r})")
         if problems:
             raise PlannerInputError("invalid planner parameters: " + "; ".join(problems))
 

@@ -142,10 +142,12 @@ def sample_neighbours(
         hz = np.array([sp[1] for sp in distinct])
         s = np.clip((times[None, :] - t0[:, None]) / hz[:, None], 0.0, 1.0)
         basis = bernstein.bernstein_basis(deg, s)  # (G, K, deg+1)
-        if len(distinct) < len(idx):
-            where = {sp: g for g, sp in enumerate(distinct)}
-            basis = basis[[where[sp] for sp in spans]]  # (N, K, deg+1)
-        parts.append((idx, np.einsum("nki,nid->nkd", basis, coeffs)))
+        if len(distinct) == 1:  # the lockstep case: one (K, deg+1) basis for all (matmul broadcasts it)
+            parts.append((idx, np.matmul(basis[0], coeffs)))
+            continue
+        where = {sp: g for g, sp in enumerate(distinct)}
+        # (matmul, not einsum: a batched einsum of these shapes is ~20x slower)
+        parts.append((idx, np.matmul(basis[[where[sp] for sp in spans]], coeffs)))  # (N, K, 3)
     if len(parts) == 1:
         return parts[0][1]
     order = sorted((j, part, r) for idx, part in parts for r, j in enumerate(idx))
@@ -332,9 +334,6 @@ def _plan(
     acc_fix = B.Wdd[1:, :3] @ c_fix
     acc_fix_g = acc_fix + np.array([0.0, 0.0, g])  # thrust quantity a + g e_z (g kept in the z target)
 
-    # Previous plan sampled at this horizon's times: warm start, culling and fallback.
-    prev_pos = previous.trajectory.position(times) if previous is not None else None
-
     # Neighbours: sample their shared trajectories at our times. Only (neighbour, sample) pairs the drone
     # can reach enter the inter-agent constraints: at time tau_k the drone is within v_max tau_k of where it
     # is now, so a neighbour sample farther than that plus the largest semi-axis can never be violated
@@ -372,17 +371,8 @@ def _plan(
         # recovering after every fallback, or after 5 in a row whatever the speed, lengthened missions: room
         # 50 seed 4 17.7 -> 36.1 s).
         guidance = Guidance(goal=guidance.goal, attractor=state.p, final_goal=guidance.final_goal)
-    # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
-    # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
-    # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
+    # The ellipsoid kept round each neighbour (larger for those a settled drone gives way to).
     semi_nb = neighbour_semi_axes(state.p, guidance.final_goal, xi_all, params)  # (N, 3)
-    nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
-    reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi_nb.max(initial=float(semi.max()))
-    rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1)
-    nb_j, nb_k = np.nonzero(rows)
-    xi = xi_all[:, 1:][nb_j, nb_k]  # (R, 3) neighbour positions of the kept rows
-    n_rows_nb = xi.shape[0]
-    n_nb = int(rows.any(axis=1).sum())
 
     # Cost: goal on the last kappa samples + jerk smoothness.
     w_goal = (
@@ -394,6 +384,32 @@ def _plan(
     goal_rows = B.free_pos[-kap:]
     q_cost = w_goal * goal_rows.T @ goal_rows + params.w_smooth * B.gram_jerk
     l_cost = w_goal * goal_rows.T @ (guidance.goal - pos_fix[-kap:]) - params.w_smooth * B.jerk_fix @ c_fix
+
+    # Settled at the goal: the cost's minimiser when it keeps every constraint (`_settled_plan`), without AM.
+    if (
+        params.settled_fast_path
+        and not detoured
+        and (previous is None or not previous.status.is_fallback)
+        and float(np.linalg.norm(state.p - guidance.final_goal)) < params.give_way_radius_m
+        and np.array_equal(guidance.goal, guidance.final_goal)
+    ):
+        settled = _settled_plan(state, B, c_fix, q_cost, l_cost, xi_all, semi_nb, world, params, previous,
+                                t_start)
+        if settled is not None:
+            return settled
+
+    # Previous plan sampled at this horizon's times: warm start and fallback.
+    prev_pos = previous.trajectory.position(times) if previous is not None else None
+    # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
+    # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
+    # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
+    nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
+    reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi_nb.max(initial=float(semi.max()))
+    rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1)
+    nb_j, nb_k = np.nonzero(rows)
+    xi = xi_all[:, 1:][nb_j, nb_k]  # (R, 3) neighbour positions of the kept rows
+    n_rows_nb = xi.shape[0]
+    n_nb = int(rows.any(axis=1).sum())
 
     f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
     # Workspace bounds shrunk by the drone radius (box_lo, box_hi): folded into the obstacle clearance (the
@@ -562,6 +578,61 @@ def _plan(
         message=message,
         detour=detoured and status in (PlanStatus.OK, PlanStatus.UNCONVERGED),
         fallbacks=(1 + (previous.fallbacks if previous is not None else 0)) if status.is_fallback else 0,
+    )
+
+
+def _settled_plan(
+    state: DroneState,
+    B: _Basis,
+    c_fix: Array,
+    q_cost: Array,
+    l_cost: Array,
+    xi_all: Array,
+    semi_nb: Array,
+    world: World,
+    params: PlannerParams,
+    previous: Plan | None,
+    t_start: float,
+) -> Plan | None:
+    """A drone settled at its goal: the cost's own minimiser, when it keeps every constraint strictly (speed,
+    thrust, the ellipsoids `semi_nb` -- enlarged for neighbours it gives way to --, the clearance radius from
+    obstacles, the bounds), is the constrained optimum, and AM would only converge towards it. None: solve as
+    usual.
+
+    Late in a mission most of a swarm hovers at its goals; this is a linear solve and a check instead of a
+    free region, the constraint rows and AM iterations (~3x less CPU for those plans)."""
+    X = _solve(q_cost, l_cost)
+    coeffs = np.vstack([c_fix, X])
+    positions = B.W @ coeffs
+    velocities = B.Wd @ coeffs
+    accelerations = B.Wdd @ coeffs
+    p, v, a = positions[1:], velocities[1:], accelerations[1:]
+    g = params.gravity
+    if float(np.einsum("ij,ij->i", v, v).max()) > params.v_max**2:
+        return None
+    thrust = np.linalg.norm(a + np.array([0.0, 0.0, g]), axis=1)
+    if thrust.max() > params.f_max_g * g or thrust.min() < params.f_min_g * g:
+        return None
+    lo, hi = world.bounds
+    r = params.drone_radius
+    if bool((p < lo + r).any()) or bool((p > hi - r).any()):
+        return None
+    if xi_all.shape[0]:
+        metric = np.linalg.norm((positions[None] - xi_all) / semi_nb[:, None, :], axis=2)[:, 1:]
+        if bool((metric < ellipsoid_floor(state.p, xi_all, semi_nb, params)[:, 1:]).any()):
+            return None
+    if float(world.distance(p).min()) < params.clearance_radius:
+        return None
+    return Plan(
+        trajectory=Trajectory(coeffs=coeffs, t0=state.t, horizon=params.horizon_s),
+        positions=positions,
+        status=PlanStatus.OK,
+        iterations=0,
+        residuals={"velocity": 0.0, "thrust": 0.0, "obstacle": 0.0, "inter_agent": 0.0},
+        solve_time_ms=(time.perf_counter() - t_start) * 1e3,
+        neighbours_used=int(xi_all.shape[0]),
+        warm=previous.warm if previous is not None else None,  # (the next AM solve starts where the last did)
+        message="settled",
     )
 
 

@@ -266,6 +266,8 @@ def test_duplicate_neighbour_ids_are_rejected():
         ("goal_samples", 100),
         ("recovery_radii", (0.2,)),  # not below the clearance radius
         ("recovery_radii", (0.05, 0.1)),  # not decreasing
+        ("settled_fast_path", "off"),  # a switch given as a string (truthy) is not a switch
+        ("detour_parked", 0),
     ],
 )
 def test_bad_parameters_are_rejected(field, value):

@@ -1,0 +1,77 @@
+"""A drone settled at its goal takes the cost's minimiser when it keeps every constraint (`_settled_plan`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from agent.params import PlannerParams
+from agent.planner import plan, verify
+from agent.types import DroneState, Guidance, Neighbour, PlanStatus, Trajectory
+from agent.world import AnalyticWorld, Box
+
+P = PlannerParams()
+AM_ONLY = dataclasses.replace(P, settled_fast_path=False)
+K = P.num_samples
+WORLD = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3))
+HOME = np.array([0.0, 0.0, 1.0])
+AT_HOME = Guidance(goal=HOME, attractor=HOME, final_goal=HOME)
+
+
+def near_home(offset=(0.03, -0.02, 0.01), v=(0.05, 0.0, -0.02)):
+    return DroneState(t=2.0, p=HOME + np.asarray(offset), v=np.asarray(v, float), a=np.zeros(3))
+
+
+def parked_at(p, t0=1.9):
+    return Trajectory(coeffs=np.tile(np.asarray(p, float), (P.degree + 1, 1)), t0=t0, horizon=P.horizon_s)
+
+
+def test_a_settled_drone_flies_the_cost_minimiser_without_am():
+    state = near_home()
+    nbs = [Neighbour("cf2", parked_at([0.6, 0.0, 1.0])), Neighbour("cf3", parked_at([0.0, 0.6, 1.0]))]
+    fast = plan(state, AT_HOME, nbs, WORLD, P)
+    am = plan(state, AT_HOME, nbs, WORLD, AM_ONLY)
+    assert fast.status is PlanStatus.OK and fast.message == "settled" and fast.iterations == 0
+    assert am.message != "settled" and am.iterations > 0
+    # exact initial conditions, back onto the goal, and what AM converges to (within its residual threshold)
+    tr = fast.trajectory
+    assert np.allclose(tr.position(state.t), state.p) and np.allclose(tr.velocity(state.t), state.v)
+    assert np.linalg.norm(fast.positions[-1] - HOME) < 0.005
+    assert np.abs(fast.positions - am.positions).max() < 0.01
+    xi = np.stack([n.trajectory.position(state.t + np.linspace(0, P.horizon_s, K)) for n in nbs])
+    vel, acc = tr.velocity(state.t + np.linspace(0, P.horizon_s, K)), tr.acceleration(
+        state.t + np.linspace(0, P.horizon_s, K)
+    )
+    assert verify(fast.positions, vel, acc, xi, WORLD, P).ok
+
+
+def test_not_settled_or_switched_off_solves_with_am():
+    far = DroneState(t=2.0, p=HOME + [0.5, 0.0, 0.0], v=np.zeros(3), a=np.zeros(3))
+    assert plan(far, AT_HOME, [], WORLD, P).message != "settled"
+    assert plan(near_home(), AT_HOME, [], WORLD, AM_ONLY).message != "settled"
+    # an intermediate goal that is not the final goal: still on the way
+    on_the_way = Guidance(goal=HOME + [1.0, 0, 0], attractor=HOME + [1.0, 0, 0], final_goal=HOME)
+    assert plan(near_home(), on_the_way, [], WORLD, P).message != "settled"
+
+
+def test_a_neighbour_it_gives_way_to_rules_the_fast_path_out():
+    # On the move towards the settled drone, stopping 0.33 m short: inside the give-way ellipsoid (1.5x), so
+    # the drone must step aside -- AM's job.
+    s = np.minimum(1.0, 2.0 * np.arange(P.degree + 1) / P.degree)[:, None]
+    a, b = np.array([-1.2, 0.0, 1.0]), np.array([-0.33, 0.0, 1.0])
+    nb = Neighbour("cf2", Trajectory(coeffs=a + (b - a) * s, t0=0.0, horizon=P.horizon_s))
+    state = DroneState(t=0.0, p=HOME.copy(), v=np.zeros(3), a=np.zeros(3))
+    result = plan(state, AT_HOME, [nb], WORLD, P)
+    assert result.status is PlanStatus.OK and result.message != "settled"
+    assert np.linalg.norm(result.positions - HOME, axis=1).max() > 0.05  # it made room
+
+
+def test_a_goal_within_the_clearance_radius_of_a_wall_is_left_to_am():
+    # The wall 0.12 m from the goal: the minimiser keeps the drone radius (0.1) but not the clearance radius
+    # (0.15) the fast path demands, so AM plans (and verification decides, as for every plan).
+    wall = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3), boxes=(Box((0.12, -1.0, 0.0), (0.5, 1.0, 3.0)),))
+    state = DroneState(t=2.0, p=HOME.copy(), v=np.zeros(3), a=np.zeros(3))
+    assert plan(state, AT_HOME, [], wall, P).message != "settled"
+    clear = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3), boxes=(Box((0.3, -1.0, 0.0), (0.5, 1.0, 3.0)),))
+    assert plan(state, AT_HOME, [], clear, P).message == "settled"
