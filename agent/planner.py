@@ -490,15 +490,14 @@ def _plan(
             # Inter-agent rows inside the ellipsoid are pushed out along a direction turned slightly about z
             # (the same way for every drone): head-on encounters resolve by passing on the right instead of
             # stalling in a symmetric deadlock. Rows already outside are untouched, so z = Y when feasible.
-            dn = direction[nbr]
             inside = nq[nbr] < 1.0
             if inside.any():
+                dn = direction[nbr]  # a view: turned in place
                 dx, dy = dn[inside, 0], dn[inside, 1]
                 dn[inside, 0] = turn_cos * dx - turn_sin * dy
                 dn[inside, 1] = turn_sin * dx + turn_cos * dy
-                direction[nbr] = dn
         # Obstacle rows: d* is the ray-cast clearance from the attractor along the sample's direction.
-        hi_r[obs] = _clearance_in_box(world, p_r, direction[obs], nq[obs], radius, box_lo, box_hi)
+        hi_r[obs] = _clearance_in_box(world, p_r, direction[obs], nq[obs], radius, box_lo, box_hi, Y[obs])
         z = C + S * direction * np.minimum(np.maximum(nq, lo_r), hi_r)[:, None]
 
         # Step 4: residuals, multipliers, penalties. Stop when every group's residual is under threshold.
@@ -683,8 +682,13 @@ def _clearance_in_box(
     radius: float,
     box_lo: Array,
     box_hi: Array,
+    ends: Array | None = None,
 ) -> Array:
-    """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi]."""
+    """d*: ray-cast clearance from `origin`, cut where the ray leaves the box [box_lo, box_hi]. `ends`: the
+    rays' end points (origin + max_range * direction), when the caller has them: all in the box, no ray
+    leaves it before its end (the box is convex)."""
+    if ends is not None and bool((ends >= box_lo).all()) and bool((ends <= box_hi).all()):
+        return world.clearance(origin, directions, max_range, radius)
     t = np.where(directions > 0, box_hi - origin, box_lo - origin)
     if directions.all():  # the usual case: no zero component (no errstate context needed: a few us)
         t *= 1.0 / directions

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -73,6 +75,14 @@ class PlanStatus(StrEnum):
         return self in (PlanStatus.FALLBACK_PREVIOUS, PlanStatus.FALLBACK_BRAKE, PlanStatus.INFEASIBLE)
 
 
+def _over_bytes(a: np.ndarray) -> bool:
+    """Whether `a` is a view of an immutable bytes object (nothing can change it under us)."""
+    base = a.base
+    while isinstance(base, np.ndarray):
+        base = base.base
+    return isinstance(base, bytes)
+
+
 @dataclass(frozen=True)
 class Trajectory:
     """A Bernstein trajectory: coefficients (n+1, 3) over [t0, t0 + horizon]; holds its end point after."""
@@ -85,12 +95,15 @@ class Trajectory:
         c = np.asarray(self.coeffs, dtype=np.float64)
         if c.ndim != 2 or c.shape[1] != 3 or c.shape[0] < 2:
             raise PlannerInputError(f"trajectory coefficients must have shape (n+1, 3) (got {c.shape})")
-        if not np.all(np.isfinite(c)) or not np.isfinite(self.t0):
+        if not np.isfinite(c).all() or not math.isfinite(self.t0):
             raise PlannerInputError("trajectory coefficients and t0 must be finite")
-        if not (self.horizon > 0 and np.isfinite(self.horizon)):
+        if not (self.horizon > 0 and math.isfinite(self.horizon)):
             raise PlannerInputError(f"trajectory horizon must be positive (got {self.horizon})")
-        c = c.copy()
-        c.setflags(write=False)
+        if c.flags.writeable or not _over_bytes(c):
+            # A private read-only copy; an array over immutable bytes (a decoded message's) already is one
+            # (49 neighbour trajectories per tick in a 50-drone swarm).
+            c = c.copy()
+            c.setflags(write=False)
         object.__setattr__(self, "coeffs", c)
 
     def position(self, t: Array | float) -> Array:

@@ -404,3 +404,23 @@ def test_verify_accepts_no_sample_closer_to_an_obstacle_than_the_sim_would_call_
     # already 0.08 m from the wall: up to tol_obstacle closer still verifies, more does not
     assert with_sample_at(0.08 - 0.5 * p.tol_obstacle, start_gap=0.08).ok
     assert not with_sample_at(0.08 - 2.0 * p.tol_obstacle, start_gap=0.08).ok
+
+
+def test_a_trajectory_owns_its_coefficients_and_rejects_non_finite_ones():
+    from transport.schema import PlanMsg
+
+    src = np.tile([1.0, 2.0, 3.0], (P.degree + 1, 1))
+    tr = Trajectory(coeffs=src, t0=0.0, horizon=1.0)
+    src[0, 0] = 99.0  # the caller's array changing later does not change the trajectory
+    assert tr.coeffs[0, 0] == 1.0 and not tr.coeffs.flags.writeable
+    # a decoded plan's coefficients sit on immutable bytes: shared, not copied, and still read-only
+    wire = PlanMsg(sender="cf1", seq=0, coeffs=tr.coeffs, t0=0.0, horizon=1.0).encode()
+    msg = PlanMsg.decode(wire)
+    shared = Trajectory(coeffs=msg.coeffs, t0=msg.t0, horizon=msg.horizon)
+    assert shared.coeffs is msg.coeffs and not shared.coeffs.flags.writeable
+    bad = src.copy()
+    bad[3, 1] = np.nan
+    for kwargs in ({"coeffs": bad, "t0": 0.0, "horizon": 1.0}, {"coeffs": src, "t0": np.inf, "horizon": 1.0},
+                   {"coeffs": src, "t0": 0.0, "horizon": 0.0}, {"coeffs": src[:1], "t0": 0.0, "horizon": 1.0}):
+        with pytest.raises(PlannerInputError):
+            Trajectory(**kwargs)
