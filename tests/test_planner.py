@@ -420,7 +420,6 @@ def test_a_trajectory_owns_its_coefficients_and_rejects_non_finite_ones():
     assert shared.coeffs is msg.coeffs and not shared.coeffs.flags.writeable
     bad = src.copy()
     bad[3, 1] = np.nan
-    for kwargs in ({"coeffs": bad, "t0": 0.0, "horizon": 1.0}, {"coeffs": src, "t0": np.inf, "horizon": 1.0},
-                   {"coeffs": src, "t0": 0.0, "horizon": 0.0}, {"coeffs": src[:1], "t0": 0.0, "horizon": 1.0}):
+    for coeffs, t0, horizon in ((bad, 0.0, 1.0), (src, np.inf, 1.0), (src, 0.0, 0.0), (src[:1], 0.0, 1.0)):
         with pytest.raises(PlannerInputError):
-            Trajectory(**kwargs)
+            Trajectory(coeffs=coeffs, t0=t0, horizon=horizon)
