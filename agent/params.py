@@ -61,8 +61,8 @@ class PlannerParams:
     # never push each other.
     give_way_scale: float = 1.5
     give_way_radius_m: float = 0.15
-    # Settled within `give_way_radius_m` of its goal with no neighbour on the move near it: take the cost's
-    # minimiser when it keeps every constraint strictly, without AM (`agent.planner._settled_plan`).
+    # Settled within `give_way_radius_m` of its goal: fly the cost's minimiser, without AM, when it keeps
+    # every constraint strictly, the give-way ellipsoids included (`agent.planner._settled_plan`).
     settled_fast_path: bool = True
 
     # Augmented-Lagrangian alternating minimisation.

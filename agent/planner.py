@@ -599,7 +599,9 @@ def _settled_plan(
     usual.
 
     Late in a mission most of a swarm hovers at its goals; this is a linear solve and a check instead of a
-    free region, the constraint rows and AM iterations (~3x less CPU for those plans)."""
+    free region, the constraint rows and AM iterations (replayed 50-drone plans: settled 1.35 -> 0.87 ms).
+    The checks imply `verify`'s: a neighbour's ellipsoid scaled by s >= 1 has metric m / s, and its floor
+    times s is at least the usual floor, so m / s >= floor_s gives m >= floor."""
     X = _solve(q_cost, l_cost)
     coeffs = np.vstack([c_fix, X])
     positions = B.W @ coeffs

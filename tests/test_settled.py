@@ -39,11 +39,9 @@ def test_a_settled_drone_flies_the_cost_minimiser_without_am():
     assert np.allclose(tr.position(state.t), state.p) and np.allclose(tr.velocity(state.t), state.v)
     assert np.linalg.norm(fast.positions[-1] - HOME) < 0.005
     assert np.abs(fast.positions - am.positions).max() < 0.01
-    xi = np.stack([n.trajectory.position(state.t + np.linspace(0, P.horizon_s, K)) for n in nbs])
-    vel, acc = tr.velocity(state.t + np.linspace(0, P.horizon_s, K)), tr.acceleration(
-        state.t + np.linspace(0, P.horizon_s, K)
-    )
-    assert verify(fast.positions, vel, acc, xi, WORLD, P).ok
+    times = state.t + np.linspace(0, P.horizon_s, K)
+    xi = np.stack([n.trajectory.position(times) for n in nbs])
+    assert verify(fast.positions, tr.velocity(times), tr.acceleration(times), xi, WORLD, P).ok
 
 
 def test_not_settled_or_switched_off_solves_with_am():
@@ -75,3 +73,17 @@ def test_a_goal_within_the_clearance_radius_of_a_wall_is_left_to_am():
     assert plan(state, AT_HOME, [], wall, P).message != "settled"
     clear = AnalyticWorld(lo=(-4, -4, 0), hi=(4, 4, 3), boxes=(Box((0.3, -1.0, 0.0), (0.5, 1.0, 3.0)),))
     assert plan(state, AT_HOME, [], clear, P).message == "settled"
+
+
+def test_a_neighbour_passing_clear_of_the_give_way_ellipsoid_leaves_the_fast_path_on():
+    # On the move (not parked) but never nearer than 0.9 m: outside even the 1.5x ellipsoid all along.
+    s = np.linspace(0.0, 1.0, P.degree + 1)[:, None]
+    a, b = np.array([-2.0, 0.9, 1.0]), np.array([2.0, 0.9, 1.0])
+    nb = Neighbour("cf2", Trajectory(coeffs=a + (b - a) * s, t0=1.9, horizon=P.horizon_s))
+    state = near_home()
+    result = plan(state, AT_HOME, [nb], WORLD, P)
+    assert result.message == "settled" and result.neighbours_used == 1
+    times = state.t + np.linspace(0, P.horizon_s, K)
+    tr = result.trajectory
+    xi = nb.trajectory.position(times)[None]
+    assert verify(tr.position(times), tr.velocity(times), tr.acceleration(times), xi, WORLD, P).ok
