@@ -356,7 +356,9 @@ class Agent:
         self.exchange_ms: list[float] = []  # publish -> receive of neighbour plans (wall clock)
         # Main-thread CPU per tick phase (thread_time, ns): where an agent's compute goes, and the process's
         # CPU (zenoh's threads included) from the first tick on.
-        self.cpu_ns: dict[str, int] = dict.fromkeys(("take_in", "neighbours", "plan", "publish"), 0)
+        # ``plans_rx``: decoding and taking in neighbour plans, between ticks or in ``take_in`` (overlaps it).
+        phases = ("take_in", "neighbours", "plan", "publish", "plans_rx")
+        self.cpu_ns: dict[str, int] = dict.fromkeys(phases, 0)
         self.cpu_start: tuple[int, float] | None = None  # (main thread ns, process s) at the first tick
         self.counts: dict[str, int] = {}  # stale/lost/back events, delayed plans used, realtime overruns
         self.own_plans: list[tuple[float, Trajectory]] = []  # realtime: recent published (t0, trajectory)
@@ -416,7 +418,14 @@ class Agent:
 
     def _drain_plans(self) -> int:
         """Validate and take in every neighbour plan waiting in the plan subscriber's queue (main thread)."""
-        return 0 if self._plan_sub is None else drain(self._plan_sub, self.plan_rx.on_sample)
+        if self._plan_sub is None:
+            return 0
+        if self.cpu_start is None:
+            return drain(self._plan_sub, self.plan_rx.on_sample)
+        c0 = time.thread_time_ns()  # from the first tick on: the CPU of receiving plans, wherever it falls
+        n = drain(self._plan_sub, self.plan_rx.on_sample)
+        self.cpu_ns["plans_rx"] += time.thread_time_ns() - c0
+        return n
 
     def _next(self, timeout: float) -> bool:
         """Take in queued plans, then handle inbox items: block up to ``timeout`` for the first, then take

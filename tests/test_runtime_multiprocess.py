@@ -152,9 +152,10 @@ def run_and_compare(tmp_path: Path, scenario: Path) -> dict[str, Any]:
 def test_8_drones_lockstep_equal_inprocess_empty_world(tmp_path: Path) -> None:
     multi = run_and_compare(tmp_path, ring_scenario(tmp_path / "ring8.yaml", 8, 1.6, "empty", 20.0))
     cpu = multi["supervisor"]["agent_cpu_ms_per_tick"]  # where the agents' compute went, per tick
-    assert set(cpu) == {"take_in", "neighbours", "plan", "publish", "main", "process"}
-    assert all(v >= 0 for v in cpu.values()) and cpu["plan"] > 0
+    assert set(cpu) == {"take_in", "neighbours", "plan", "publish", "plans_rx", "main", "process"}
+    assert all(v >= 0 for v in cpu.values()) and cpu["plan"] > 0 and cpu["plans_rx"] > 0  # 7 plans a tick
     assert cpu["take_in"] + cpu["neighbours"] + cpu["plan"] + cpu["publish"] <= cpu["main"] <= cpu["process"]
+    assert cpu["plans_rx"] <= cpu["main"]  # (receiving plans happens between ticks and in take_in)
 
 
 @pytest.mark.slow
