@@ -62,7 +62,7 @@ class PlannerParams:
     give_way_scale: float = 1.5
     give_way_radius_m: float = 0.15
     # Settled within `give_way_radius_m` of its goal: fly the cost's minimiser, without AM, when it keeps
-    # every constraint strictly, the give-way ellipsoids included (`agent.planner._settled_plan`).
+    # every constraint with no tolerance, give-way ellipsoids included (`agent.planner._settled_plan`).
     settled_fast_path: bool = True
 
     # Augmented-Lagrangian alternating minimisation.
@@ -105,6 +105,8 @@ class PlannerParams:
             problems.append(f"give_way_radius_m must be a finite number >= 0 (got {self.give_way_radius_m})")
         if not self.v_max > 0:
             problems.append(f"v_max must be positive (got {self.v_max})")
+        if not 0 < self.ellipsoid_recovery <= 1:  # (the inter-agent floor recovers to 1, never overshoots)
+            problems.append(f"ellipsoid_recovery must be in (0, 1] (got {self.ellipsoid_recovery})")
         if not 0 <= self.f_min_g < 1 < self.f_max_g:
             problems.append(f"need 0 <= f_min_g < 1 < f_max_g (got {self.f_min_g}, {self.f_max_g})")
         if len(self.ellipsoid_semi_axes) != 3 or min(self.ellipsoid_semi_axes) <= 0:

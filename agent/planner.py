@@ -385,6 +385,10 @@ def _plan(
     q_cost = w_goal * goal_rows.T @ goal_rows + params.w_smooth * B.gram_jerk
     l_cost = w_goal * goal_rows.T @ (guidance.goal - pos_fix[-kap:]) - params.w_smooth * B.jerk_fix @ c_fix
 
+    reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi_nb.max(initial=float(semi.max()))
+    rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1): pairs within reach
+    n_nb = int(rows.any(axis=1).sum())
+
     # Settled at the goal: the cost's minimiser when it keeps every constraint (`_settled_plan`), without AM.
     if (
         params.settled_fast_path
@@ -393,8 +397,9 @@ def _plan(
         and float(np.linalg.norm(state.p - guidance.final_goal)) < params.give_way_radius_m
         and np.array_equal(guidance.goal, guidance.final_goal)
     ):
-        settled = _settled_plan(state, B, c_fix, q_cost, l_cost, xi_all, semi_nb, world, params, previous,
-                                t_start)
+        settled = _settled_plan(
+            state, B, c_fix, q_cost, l_cost, xi_all, semi_nb, world, params, previous, t_start, n_nb
+        )
         if settled is not None:
             return settled
 
@@ -404,12 +409,9 @@ def _plan(
     # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
     # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
     nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
-    reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi_nb.max(initial=float(semi.max()))
-    rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1)
     nb_j, nb_k = np.nonzero(rows)
     xi = xi_all[:, 1:][nb_j, nb_k]  # (R, 3) neighbour positions of the kept rows
     n_rows_nb = xi.shape[0]
-    n_nb = int(rows.any(axis=1).sum())
 
     f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
     # Workspace bounds shrunk by the drone radius (box_lo, box_hi): folded into the obstacle clearance (the
@@ -497,7 +499,9 @@ def _plan(
                 dn[inside, 0] = turn_cos * dx - turn_sin * dy
                 dn[inside, 1] = turn_sin * dx + turn_cos * dy
         # Obstacle rows: d* is the ray-cast clearance from the attractor along the sample's direction.
-        hi_r[obs] = _clearance_in_box(world, p_r, direction[obs], nq[obs], radius, box_lo, box_hi, Y[obs])
+        # (the rays end at C + q: Y, or Y + u with row duals)
+        ends = Y[obs] + u[obs] if row_duals else Y[obs]
+        hi_r[obs] = _clearance_in_box(world, p_r, direction[obs], nq[obs], radius, box_lo, box_hi, ends)
         z = C + S * direction * np.minimum(np.maximum(nq, lo_r), hi_r)[:, None]
 
         # Step 4: residuals, multipliers, penalties. Stop when every group's residual is under threshold.
@@ -592,11 +596,12 @@ def _settled_plan(
     params: PlannerParams,
     previous: Plan | None,
     t_start: float,
+    n_nb: int,
 ) -> Plan | None:
-    """A drone settled at its goal: the cost's own minimiser, when it keeps every constraint strictly (speed,
-    thrust, the ellipsoids `semi_nb` -- enlarged for neighbours it gives way to --, the clearance radius from
-    obstacles, the bounds), is the constrained optimum, and AM would only converge towards it. None: solve as
-    usual.
+    """A drone settled at its goal: the cost's own minimiser, when it keeps every constraint with no tolerance
+    (speed, thrust, the ellipsoids `semi_nb` -- enlarged for neighbours it gives way to -- at every sample of
+    every sampled neighbour, the clearance radius from obstacles, the bounds), is the constrained optimum, and
+    AM would only converge towards it. None: solve as usual. (`n_nb`: neighbours within reach, as AM counts.)
 
     Late in a mission most of a swarm hovers at its goals; this is a linear solve and a check instead of a
     free region, the constraint rows and AM iterations (replayed 50-drone plans: settled 1.35 -> 0.87 ms).
@@ -631,7 +636,7 @@ def _settled_plan(
         iterations=0,
         residuals={"velocity": 0.0, "thrust": 0.0, "obstacle": 0.0, "inter_agent": 0.0},
         solve_time_ms=(time.perf_counter() - t_start) * 1e3,
-        neighbours_used=int(xi_all.shape[0]),
+        neighbours_used=n_nb,
         warm=previous.warm if previous is not None else None,  # (the next AM solve starts where the last did)
         message="settled",
     )

@@ -266,6 +266,8 @@ def test_duplicate_neighbour_ids_are_rejected():
         ("goal_samples", 100),
         ("recovery_radii", (0.2,)),  # not below the clearance radius
         ("recovery_radii", (0.05, 0.1)),  # not decreasing
+        ("ellipsoid_recovery", 0.0),
+        ("ellipsoid_recovery", 1.5),
         ("settled_fast_path", "off"),  # a switch given as a string (truthy) is not a switch
         ("detour_parked", 0),
     ],
@@ -423,3 +425,29 @@ def test_a_trajectory_owns_its_coefficients_and_rejects_non_finite_ones():
     for coeffs, t0, horizon in ((bad, 0.0, 1.0), (src, np.inf, 1.0), (src, 0.0, 0.0), (src[:1], 0.0, 1.0)):
         with pytest.raises(PlannerInputError):
             Trajectory(coeffs=coeffs, t0=t0, horizon=horizon)
+
+
+@pytest.mark.parametrize("multipliers", ["coefficients", "rows"])
+def test_the_box_exit_shortcut_changes_no_plan(multipliers, monkeypatch):
+    # `_clearance_in_box` skips the box-exit cut when the rays' ends are in the box; the AM loop must pass the
+    # ends the rays really have (Y + u with row duals), or plans near the walls change.
+    import agent.planner as planner_module
+
+    params = dataclasses.replace(P, multipliers=multipliers)
+    world = AnalyticWorld(lo=(-2, -2, 0), hi=(2, 2, 2), boxes=(Box((0.5, -0.2, 0.0), (0.8, 0.2, 1.5)),))
+    rng = np.random.default_rng(0)
+    cases = []
+    for _ in range(12):
+        p = np.array([rng.uniform(-1.5, 0), rng.uniform(-1, 1), rng.uniform(0.15, 1.85)])
+        goal = np.array([1.75, rng.uniform(-1.7, 1.7), rng.uniform(0.12, 1.88)])
+        cases.append((DroneState(t=0.0, p=p, v=rng.normal(size=3) * 0.8, a=np.zeros(3)), goal))
+    shortcut = [plan(s, Guidance(goal, goal, goal), [], world, params) for s, goal in cases]
+    full = planner_module._clearance_in_box
+
+    def without_shortcut(w, o, d, r, rad, lo, hi, ends=None):
+        return full(w, o, d, r, rad, lo, hi)
+
+    monkeypatch.setattr(planner_module, "_clearance_in_box", without_shortcut)
+    for (s, goal), a in zip(cases, shortcut, strict=True):
+        b = plan(s, Guidance(goal, goal, goal), [], world, params)
+        assert np.abs(a.positions - b.positions).max() < 1e-9 and a.status == b.status

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from agent.params import PlannerParams
 from agent.planner import plan, verify
@@ -87,3 +88,34 @@ def test_a_neighbour_passing_clear_of_the_give_way_ellipsoid_leaves_the_fast_pat
     tr = result.trajectory
     xi = nb.trajectory.position(times)[None]
     assert verify(tr.position(times), tr.velocity(times), tr.acceleration(times), xi, WORLD, P).ok
+
+
+@pytest.mark.parametrize(
+    "p,v,a",
+    [
+        # each makes the cost's minimiser break exactly one kind of constraint, which AM must then handle
+        ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 6.0)),  # thrust 14.9 > f_max 14.7 (speed 1.33)
+        ((0.0, 0.0, 1.0), (1.49, 0.0, 0.0), (3.0, 0.0, 0.0)),  # over the speed limit on the way back
+    ],
+)
+def test_a_minimiser_breaking_speed_or_thrust_is_left_to_am(p, v, a):
+    state = DroneState(t=2.0, p=np.asarray(p), v=np.asarray(v), a=np.asarray(a))
+    result = plan(state, AT_HOME, [], WORLD, P)
+    assert result.message != "settled"
+
+
+def test_a_minimiser_leaving_the_workspace_is_left_to_am():
+    low = np.array([0.0, 0.0, 0.15])  # a goal 5 cm above the lowest a drone centre may go (floor + radius)
+    # sinking at 0.3 m/s: the minimiser dips to z = -0.035 (speed and thrust within limits)
+    state = DroneState(t=2.0, p=low.copy(), v=np.array([0.0, 0.0, -0.3]), a=np.zeros(3))
+    result = plan(state, Guidance(goal=low, attractor=low, final_goal=low), [], WORLD, P)
+    assert result.message != "settled"
+
+
+def test_after_a_fallback_the_drone_solves_with_am():
+    state = near_home()
+    first = plan(state, AT_HOME, [], WORLD, P)
+    assert first.message == "settled"
+    fell_back = dataclasses.replace(first, status=PlanStatus.FALLBACK_PREVIOUS)
+    assert plan(state, AT_HOME, [], WORLD, P, fell_back).message != "settled"
+    assert plan(state, AT_HOME, [], WORLD, P, first).message == "settled"
