@@ -385,6 +385,10 @@ def _plan(
     q_cost = w_goal * goal_rows.T @ goal_rows + params.w_smooth * B.gram_jerk
     l_cost = w_goal * goal_rows.T @ (guidance.goal - pos_fix[-kap:]) - params.w_smooth * B.jerk_fix @ c_fix
 
+    # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
+    # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
+    # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
+    nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
     reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi_nb.max(initial=float(semi.max()))
     rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1): pairs within reach
     n_nb = int(rows.any(axis=1).sum())
@@ -398,17 +402,13 @@ def _plan(
         and np.array_equal(guidance.goal, guidance.final_goal)
     ):
         settled = _settled_plan(
-            state, B, c_fix, q_cost, l_cost, xi_all, semi_nb, world, params, previous, t_start, n_nb
+            state, B, c_fix, q_cost, l_cost, xi_all, semi_nb, nb_floor, world, params, previous, t_start, n_nb
         )
         if settled is not None:
             return settled
 
     # Previous plan sampled at this horizon's times: warm start and fallback.
     prev_pos = previous.trajectory.position(times) if previous is not None else None
-    # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
-    # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
-    # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
-    nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
     nb_j, nb_k = np.nonzero(rows)
     xi = xi_all[:, 1:][nb_j, nb_k]  # (R, 3) neighbour positions of the kept rows
     n_rows_nb = xi.shape[0]
@@ -592,6 +592,7 @@ def _settled_plan(
     l_cost: Array,
     xi_all: Array,
     semi_nb: Array,
+    nb_floor: Array,
     world: World,
     params: PlannerParams,
     previous: Plan | None,
@@ -599,9 +600,10 @@ def _settled_plan(
     n_nb: int,
 ) -> Plan | None:
     """A drone settled at its goal: the cost's own minimiser, when it keeps every constraint with no tolerance
-    (speed, thrust, the ellipsoids `semi_nb` -- enlarged for neighbours it gives way to -- at every sample of
-    every sampled neighbour, the clearance radius from obstacles, the bounds), is the constrained optimum, and
-    AM would only converge towards it. None: solve as usual. (`n_nb`: neighbours within reach, as AM counts.)
+    (speed, thrust, the ellipsoids `semi_nb` -- enlarged for neighbours it gives way to -- above their floors
+    `nb_floor` at every sample of every sampled neighbour, the clearance radius from obstacles, the bounds),
+    is the constrained optimum, and AM would only converge towards it. None: solve as usual. (`n_nb`:
+    neighbours within reach, as AM counts them.)
 
     Late in a mission most of a swarm hovers at its goals; this is a linear solve and a check instead of a
     free region, the constraint rows and AM iterations (replayed 50-drone plans: settled 1.35 -> 0.87 ms).
@@ -625,7 +627,7 @@ def _settled_plan(
         return None
     if xi_all.shape[0]:
         metric = np.linalg.norm((positions[None] - xi_all) / semi_nb[:, None, :], axis=2)[:, 1:]
-        if bool((metric < ellipsoid_floor(state.p, xi_all, semi_nb, params)[:, 1:]).any()):
+        if bool((metric < nb_floor[:, 1:]).any()):
             return None
     if float(world.distance(p).min()) < params.clearance_radius:
         return None
