@@ -295,12 +295,12 @@ class Receiver(Generic[M]):
                     self._stats.restarts += 1
                 self._streams[stream] = (msg.seq, msg.stamp)
                 self._latest[rec.key_id if rec.key_id is not None else rec.key] = rec
-                if self._queue is not None:
+                self._stats.accepted += 1
+                if self._queue is not None:  # (without a queue nobody waits: `get` needs one)
                     if len(self._queue) == self._queue.maxlen:
                         self._stats.overflow += 1
                     self._queue.append(rec)
-                self._stats.accepted += 1
-                self._cond.notify_all()
+                    self._cond.notify_all()
         if reason is not None:
             self._reject(reason, f"{msg.sender} seq {msg.seq} on {rec.key}")
             return False
