@@ -626,7 +626,7 @@ def _settled_plan(
     if bool((p < lo + r).any()) or bool((p > hi - r).any()):
         return None
     if xi_all.shape[0]:
-        metric = np.linalg.norm((positions[None] - xi_all) / semi_nb[:, None, :], axis=2)[:, 1:]
+        metric = np.linalg.norm((p[None] - xi_all[:, 1:]) / semi_nb[:, None, :], axis=2)  # samples 1..K-1
         if bool((metric < nb_floor[:, 1:]).any()):
             return None
     if float(world.distance(p).min()) < params.clearance_radius:

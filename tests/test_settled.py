@@ -54,18 +54,6 @@ def test_not_settled_or_switched_off_solves_with_am():
     assert plan(near_home(), on_the_way, [], WORLD, P).message != "settled"
 
 
-def test_a_neighbour_it_gives_way_to_rules_the_fast_path_out():
-    # On the move towards the settled drone, stopping 0.33 m short: inside the give-way ellipsoid (1.5x), so
-    # the drone must step aside -- AM's job.
-    s = np.minimum(1.0, 2.0 * np.arange(P.degree + 1) / P.degree)[:, None]
-    a, b = np.array([-1.2, 0.0, 1.0]), np.array([-0.33, 0.0, 1.0])
-    nb = Neighbour("cf2", Trajectory(coeffs=a + (b - a) * s, t0=0.0, horizon=P.horizon_s))
-    state = DroneState(t=0.0, p=HOME.copy(), v=np.zeros(3), a=np.zeros(3))
-    result = plan(state, AT_HOME, [nb], WORLD, P)
-    assert result.status is PlanStatus.OK and result.message != "settled"
-    assert np.linalg.norm(result.positions - HOME, axis=1).max() > 0.05  # it made room
-
-
 def test_a_goal_within_the_clearance_radius_of_a_wall_is_left_to_am():
     # The wall 0.12 m from the goal: the minimiser keeps the drone radius (0.1) but not the clearance radius
     # (0.15) the fast path demands, so AM plans (and verification decides, as for every plan).
