@@ -24,7 +24,11 @@ class PlannerParams:
     replan_period_s: float = 0.1
 
     # Cost.
-    goal_samples: int = 10  # kappa: goal cost on the last kappa samples
+    # kappa: goal cost on the last kappa samples. On every sample (40): a drone slowed by its neighbours gets
+    # going again at once instead of planning to be at the goal only by the horizon's last quarter (10, the
+    # value used up to session 6): room.bt 50 drones, seeds 0-9, mean mission 17.1 -> 14.8 s (README,
+    # "Goal cost on every sample").
+    goal_samples: int = 40
     w_goal: float = 5000.0
     w_goal_near: float = 1e5  # raised goal weight within `near_goal_m` of the final goal
     near_goal_m: float = 1.0

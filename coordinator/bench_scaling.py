@@ -48,7 +48,6 @@ TRAFFIC_Z = (0.6, 1.4)
 NEIGHBOUR_SPACING = 0.6  # m between neighbours' starts (and goals)
 EGO_SPACING = 0.8  # m from the ego's start
 WARMUP_TICKS = 2
-GOAL_FRACTION = 0.25  # kappa / K of the default parameters (10 / 40)
 PLACEMENT_TRIES = 200_000
 CSV_FILE = "scaling.csv"
 PLOT_FILE = "scaling.png"
@@ -193,7 +192,7 @@ def summarise(sweep: str, n: int, K: int, timed: Sequence[tuple[Plan, float]]) -
 
 def horizon_params(base: PlannerParams, K: int) -> PlannerParams:  # noqa: N803
     """`base` with K samples over the same horizon, goal cost on the same final fraction of it."""
-    kappa = max(1, min(K, round(GOAL_FRACTION * K)))
+    kappa = max(1, min(K, round(base.goal_samples / base.num_samples * K)))
     return dataclasses.replace(base, num_samples=K, goal_samples=kappa)
 
 

@@ -215,6 +215,17 @@ def test_single_drone_reaches_goal_behind_a_wall_of_boxes():
         assert summary.min_obstacle_distance_m >= 0.1
 
 
+@pytest.mark.parametrize(("distance_m", "within_s"), [(1.0, 1.6), (5.0, 4.0)])
+def test_a_drone_at_rest_sets_off_for_its_goal_at_once(distance_m, within_s):
+    """The goal cost is on every sample, so a drone short of its goal gets going at once rather than planning
+    to be there only by the end of the horizon (with it on the last quarter, as up to session 6: 2.6 s for
+    1 m and 4.3 s for 5 m -- a drone slowed by a crowd near its goal crawled the rest of the way)."""
+    summary, statuses = fly(empty_world(), [np.array([0.0, 0.0, 1.0])], [np.array([distance_m, 0.0, 1.0])])
+    assert summary.success, statuses
+    (drone,) = summary.drones
+    assert drone.arrival_time_s <= within_s, drone.arrival_time_s
+
+
 def test_two_drones_swapping_head_on_pass_safely():
     starts = [np.array([-2.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0])]
     summary, _ = fly(empty_world(), starts, starts[::-1], t_max=20.0)
@@ -342,19 +353,22 @@ def test_drone_behind_a_parked_neighbour_plans_a_way_past():
     goal = [-3.87585368, -3.3397724, 0.66843252]
     guidance = Guidance(goal=goal, attractor=[-1.85, -3.25, 0.65], final_goal=goal)
     parked = Neighbour("cf25", Trajectory(coeffs=np.array(PARKED_COEFFS), t0=7.425, horizon=3.0))
-    bare = dataclasses.replace(P, retry_at_attractor=False, detour_parked=False)
+    # The case was recorded with the goal cost on the last 10 samples; with it on all 40 (the default since
+    # session 7) AM alone solves it. The retry and the detour are what is tested, so the recorded cost stays.
+    params = dataclasses.replace(P, goal_samples=10)
+    bare = dataclasses.replace(params, retry_at_attractor=False, detour_parked=False)
     no_retry = plan(state, guidance, [parked], world, bare)
     assert no_retry.status.is_fallback  # the failure the retry is for (if AM changes, pick a new case)
-    retry_only = dataclasses.replace(P, detour_parked=False)
+    retry_only = dataclasses.replace(params, detour_parked=False)
     pl = plan(state, guidance, [parked], world, retry_only)
     assert pl.status in (PlanStatus.OK, PlanStatus.UNCONVERGED), pl.message
     assert np.linalg.norm(pl.positions[-1] - state.p) > 2.0  # it goes, round cf25
     assert not independent_check(pl, state, [parked], world, retry_only)
     # With the default detour (the drone is at rest behind a parked neighbour), it flies beside cf25 first.
-    around = plan(state, guidance, [parked], world, P)
+    around = plan(state, guidance, [parked], world, params)
     assert around.status is PlanStatus.OK and around.detour, around.message
     assert np.linalg.norm(around.positions[-1] - state.p) > 0.3
-    assert not independent_check(around, state, [parked], world, P)
+    assert not independent_check(around, state, [parked], world, params)
 
 
 def test_verify_dates_the_first_unsafe_sample_of_every_kind_that_makes_a_plan_unflyable():

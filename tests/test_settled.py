@@ -82,7 +82,7 @@ def test_a_neighbour_passing_clear_of_the_give_way_ellipsoid_leaves_the_fast_pat
     "p,v,a",
     [
         # each makes the cost's minimiser break exactly one kind of constraint, which AM must then handle
-        ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 6.0)),  # thrust 14.9 > f_max 14.7 (speed 1.33)
+        ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 8.0)),  # thrust 15.4 > f_max 14.7 (speed 1.00)
         ((0.0, 0.0, 1.0), (1.49, 0.0, 0.0), (3.0, 0.0, 0.0)),  # over the speed limit on the way back
     ],
 )
