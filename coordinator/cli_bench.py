@@ -292,7 +292,7 @@ def _register_scaling(kinds: argparse._SubParsersAction) -> None:  # type: ignor
         description="How one agent's solve cost grows with the work: one drone plans among N neighbours "
         "(random crossing traffic within its reach, seeded) for N in --neighbours, and with N = "
         "--horizon-neighbours for each horizon K in --horizons (same 3 s horizon, goal cost on the same "
-        "final quarter). Prints a table, writes CSV (and a PNG).",
+        "fraction of it as the planner's parameters). Prints a table, writes CSV (and a PNG).",
     )
     p.add_argument(
         "--neighbours",
