@@ -24,11 +24,13 @@ class PlannerParams:
     replan_period_s: float = 0.1
 
     # Cost.
-    # kappa: goal cost on the last kappa samples. On every sample (40): a drone slowed by its neighbours gets
-    # going again at once instead of planning to be at the goal only by the horizon's last quarter (10, the
-    # value used up to session 6): room.bt 50 drones, seeds 0-9, mean mission 17.1 -> 14.8 s (README,
-    # "Goal cost on every sample").
-    goal_samples: int = 40
+    # kappa: goal cost on the last kappa samples. On all but the first 4 (35 of 40; up to session 6: the last
+    # 10): a drone slowed by its neighbours gets going again at once instead of planning to be at the goal
+    # only by the horizon's last quarter (room.bt 50 drones, seeds 0-9, mean mission 17.1 -> 14.9 s). The
+    # first 0.3 s are left free: what a drone can do there is set by its state, and pulling them to the goal
+    # only fights the speed and thrust limits (on every sample, the demo had a collision after a streak of
+    # unverifiable plans). README, "goal cost".
+    goal_samples: int = 35
     w_goal: float = 5000.0
     w_goal_near: float = 1e5  # raised goal weight within `near_goal_m` of the final goal
     near_goal_m: float = 1.0

@@ -16,8 +16,8 @@ After `WARMUP_TICKS` ticks, the ego's next `ticks` solves are timed twice: wall 
 (`Plan.solve_time_ms`, what the swarm benchmark reports per agent) and the CPU time of the planning step
 (`time.thread_time`: the same work, but immune to other jobs sharing the cores; the fits use it).
 The horizon sweep repeats this with N = `horizon_neighbours` for each K, with
-the same 3 s horizon and the goal cost on the same final fraction of it as the base parameters' (all of it
-by default: kappa = K).
+the same 3 s horizon and the goal cost on the same final fraction of it as the base parameters' (35 / 40
+by default).
 """
 
 from __future__ import annotations

@@ -217,9 +217,10 @@ def test_single_drone_reaches_goal_behind_a_wall_of_boxes():
 
 @pytest.mark.parametrize(("distance_m", "within_s"), [(1.0, 1.6), (5.0, 4.0)])
 def test_a_drone_at_rest_sets_off_for_its_goal_at_once(distance_m, within_s):
-    """The goal cost is on every sample, so a drone short of its goal gets going at once rather than planning
-    to be there only by the end of the horizon (with it on the last quarter, as up to session 6: 2.6 s for
-    1 m and 4.3 s for 5 m -- a drone slowed by a crowd near its goal crawled the rest of the way)."""
+    """The goal cost is on all but the first samples, so a drone short of its goal gets going at once rather
+    than planning to be there only by the end of the horizon (1.2 s and 3.8 s; with the cost on the last
+    quarter, as up to session 6: 2.6 s for 1 m and 4.3 s for 5 m -- a drone slowed by a crowd near its goal
+    crawled the rest of the way)."""
     summary, statuses = fly(empty_world(), [np.array([0.0, 0.0, 1.0])], [np.array([distance_m, 0.0, 1.0])])
     assert summary.success, statuses
     (drone,) = summary.drones
@@ -353,7 +354,7 @@ def test_drone_behind_a_parked_neighbour_plans_a_way_past():
     goal = [-3.87585368, -3.3397724, 0.66843252]
     guidance = Guidance(goal=goal, attractor=[-1.85, -3.25, 0.65], final_goal=goal)
     parked = Neighbour("cf25", Trajectory(coeffs=np.array(PARKED_COEFFS), t0=7.425, horizon=3.0))
-    # The case was recorded with the goal cost on the last 10 samples; with it on all 40 (the default since
+    # The case was recorded with the goal cost on the last 10 samples; with it on 35 (the default since
     # session 7) AM alone solves it. The retry and the detour are what is tested, so the recorded cost stays.
     params = dataclasses.replace(P, goal_samples=10)
     bare = dataclasses.replace(params, retry_at_attractor=False, detour_parked=False)
