@@ -335,8 +335,12 @@ class Simulator:
         for i, rec in enumerate(self._rec):
             if hit[i] and not rec.reached:
                 rec.reached = True
-                rec.arrivals[-1] = float(first[i])
-                events.append(ArrivalEvent(self.ids[i], float(first[i]), self.mission_step))
+                # (the last sub-step is at t_(k-1) + dt, which can round past t_k = k dt: an arrival there was
+                # dated 2.5000000000000004 s in a 2.5 s run; the sub-step times stay as they are, so that
+                # every trajectory stays what it was)
+                t_hit = min(float(first[i]), self.t)
+                rec.arrivals[-1] = t_hit
+                events.append(ArrivalEvent(self.ids[i], t_hit, self.mission_step))
         return events
 
     def _start_mission_step(self, goals: dict[str, Array]) -> None:
