@@ -174,32 +174,44 @@ def verify(
     neighbour_positions: Array,
     world: World,
     params: PlannerParams,
+    *,
+    semi: Array | None = None,
+    strict: bool = False,
 ) -> Verification:
     """Check a sampled trajectory against every constraint, exactly (not through the polar variables).
 
     Sample 0 is the current state and is not checked. Where the current state already violates the planner's
     (buffered) ellipsoid or obstacle clearance, the plan must not make it worse than it is now.
+    `semi`: the semi-axes kept round the neighbours, (3,) or per neighbour (N, 3); default the buffered
+    ellipsoid. `strict`: no tolerance anywhere, and the clearance radius (not the drone radius) from obstacles
+    at every sample -- what a settled drone's unsolved plan must meet (`_settled_plan`).
     """
     g = params.gravity
+    tol_speed, tol_thrust, tol_ellipsoid, tol_bounds = (
+        (0.0, 0.0, 0.0, 0.0)
+        if strict
+        else (params.tol_speed, params.tol_thrust, params.tol_ellipsoid, params.tol_bounds)
+    )
     reasons: list[str] = []
     worst = 0.0
     first_unsafe = 1 << 30
     p, v, a = positions[1:], velocities[1:], accelerations[1:]
     speeds = np.linalg.norm(v, axis=1)
     speed = speeds.max(initial=0.0)
-    if speed > params.v_max + params.tol_speed:
+    if speed > params.v_max + tol_speed:
         reasons.append(f"speed {speed:.3f} > {params.v_max}")
         worst = max(worst, speed - params.v_max)
-        first_unsafe = min(first_unsafe, 1 + int(np.argmax(speeds > params.v_max + params.tol_speed)))
+        first_unsafe = min(first_unsafe, 1 + int(np.argmax(speeds > params.v_max + tol_speed)))
     thrust = np.linalg.norm(a + np.array([0.0, 0.0, g]), axis=1)
     f_lo, f_hi = params.f_min_g * g, params.f_max_g * g
-    if thrust.size and (thrust.max() > f_hi + params.tol_thrust or thrust.min() < f_lo - params.tol_thrust):
+    if thrust.size and (thrust.max() > f_hi + tol_thrust or thrust.min() < f_lo - tol_thrust):
         reasons.append(f"thrust in [{thrust.min():.2f}, {thrust.max():.2f}] outside [{f_lo:.2f}, {f_hi:.2f}]")
         worst = max(worst, thrust.max() - f_hi, f_lo - thrust.min())
     if neighbour_positions.shape[0]:
-        semi = np.asarray(params.ellipsoid_semi_axes)
-        metric = np.linalg.norm((positions[None] - neighbour_positions) / semi, axis=2)  # (N, K)
-        floor = ellipsoid_floor(positions[0], neighbour_positions, semi, params)[:, 1:] - params.tol_ellipsoid
+        semi = np.asarray(params.ellipsoid_semi_axes) if semi is None else semi
+        per_sample = semi if semi.ndim == 1 else semi[:, None, :]
+        metric = np.linalg.norm((positions[None] - neighbour_positions) / per_sample, axis=2)  # (N, K)
+        floor = ellipsoid_floor(positions[0], neighbour_positions, semi, params)[:, 1:] - tol_ellipsoid
         deficit = (floor - metric[:, 1:]).max(axis=0)  # (K-1,) worst neighbour per sample
         short = deficit.max()
         if short > 0:
@@ -210,19 +222,23 @@ def verify(
     # The sim counts a sample closer than the drone radius as a collision: no tolerance on that side. Only a
     # drone already closer than that (pushed there) gets `tol_obstacle` below where it is now.
     d0 = float(dist[0])
-    floor_o = params.drone_radius if d0 >= params.drone_radius else d0 - params.tol_obstacle
+    if strict:
+        floor_o = params.clearance_radius
+    else:
+        floor_o = params.drone_radius if d0 >= params.drone_radius else d0 - params.tol_obstacle
     if dist[1:].size and dist[1:].min() < floor_o:
-        reasons.append(f"obstacle distance {dist[1:].min():.3f} < {params.drone_radius}")
+        kept = params.clearance_radius if strict else params.drone_radius
+        reasons.append(f"obstacle distance {dist[1:].min():.3f} < {kept}")
         worst = max(worst, floor_o - float(dist[1:].min()))
         first_unsafe = min(first_unsafe, 1 + int(np.argmax(dist[1:] < floor_o)))
     lo, hi = world.bounds
     r = params.drone_radius
     excess = np.maximum((lo + r) - p, p - (hi - r))  # (K-1, 3)
     out = excess.max(initial=-np.inf)
-    if out > params.tol_bounds:
+    if out > tol_bounds:
         reasons.append(f"outside bounds by {out:.3f}")
         worst = max(worst, float(out))
-        first_unsafe = min(first_unsafe, 1 + int(np.argmax(excess.max(axis=1) > params.tol_bounds)))
+        first_unsafe = min(first_unsafe, 1 + int(np.argmax(excess.max(axis=1) > tol_bounds)))
     return Verification(ok=not reasons, worst=worst, reasons=tuple(reasons), first_unsafe=first_unsafe)
 
 
@@ -375,20 +391,13 @@ def _plan(
     semi_nb = neighbour_semi_axes(state.p, guidance.final_goal, xi_all, params)  # (N, 3)
 
     # Cost: goal on the last kappa samples + jerk smoothness.
-    w_goal = (
-        params.w_goal_near
-        if np.linalg.norm(state.p - guidance.final_goal) < params.near_goal_m
-        else params.w_goal
-    )
+    to_goal = float(np.linalg.norm(state.p - guidance.final_goal))
+    w_goal = params.w_goal_near if to_goal < params.near_goal_m else params.w_goal
     kap = params.goal_samples
     goal_rows = B.free_pos[-kap:]
     q_cost = w_goal * goal_rows.T @ goal_rows + params.w_smooth * B.gram_jerk
     l_cost = w_goal * goal_rows.T @ (guidance.goal - pos_fix[-kap:]) - params.w_smooth * B.jerk_fix @ c_fix
 
-    # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
-    # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
-    # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
-    nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
     reach = (params.v_max + params.tol_speed) * B.tau[1:] + semi_nb.max(initial=float(semi.max()))
     rows = np.linalg.norm(xi_all[:, 1:] - state.p, axis=2) < reach  # (N, K-1): pairs within reach
     n_nb = int(rows.any(axis=1).sum())
@@ -398,15 +407,19 @@ def _plan(
         params.settled_fast_path
         and not detoured
         and (previous is None or not previous.status.is_fallback)
-        and float(np.linalg.norm(state.p - guidance.final_goal)) < params.give_way_radius_m
+        and to_goal < params.give_way_radius_m
         and np.array_equal(guidance.goal, guidance.final_goal)
     ):
         settled = _settled_plan(
-            state, B, c_fix, q_cost, l_cost, xi_all, semi_nb, nb_floor, world, params, previous, t_start, n_nb
+            state, B, c_fix, q_cost, l_cost, xi_all, semi_nb, world, params, previous, t_start, n_nb
         )
         if settled is not None:
             return settled
 
+    # Inter-agent lower bound per neighbour and sample: 1, or -- when the drone is already inside a
+    # neighbour's (buffered) ellipsoid -- a bound that recovers to 1 geometrically from the current metric m0
+    # (discrete-time barrier: 1 - lo_k = (1 - gamma)^k (1 - m0)). Infeasible rows would otherwise stall AM.
+    nb_floor = ellipsoid_floor(state.p, xi_all, semi_nb, params)  # (N, K)
     # Previous plan sampled at this horizon's times: warm start and fallback.
     prev_pos = previous.trajectory.position(times) if previous is not None else None
     nb_j, nb_k = np.nonzero(rows)
@@ -592,44 +605,27 @@ def _settled_plan(
     l_cost: Array,
     xi_all: Array,
     semi_nb: Array,
-    nb_floor: Array,
     world: World,
     params: PlannerParams,
     previous: Plan | None,
     t_start: float,
     n_nb: int,
 ) -> Plan | None:
-    """A drone settled at its goal: the cost's own minimiser, when it keeps every constraint with no tolerance
-    (speed, thrust, the ellipsoids `semi_nb` -- enlarged for neighbours it gives way to -- above their floors
-    `nb_floor` at every sample of every sampled neighbour, the clearance radius from obstacles, the bounds),
-    is the constrained optimum, and AM would only converge towards it. None: solve as usual. (`n_nb`:
-    neighbours within reach, as AM counts them.)
+    """A drone settled at its goal: the cost's own minimiser, when it passes `verify` strictly (no tolerance,
+    the clearance radius from obstacles) against the ellipsoids `semi_nb` -- enlarged for neighbours it gives
+    way to --, is the constrained optimum, and AM would only converge towards it. None: solve as usual.
+    (`n_nb`: neighbours within reach, as AM counts them.)
 
     Late in a mission most of a swarm hovers at its goals; this is a linear solve and a check instead of a
     free region, the constraint rows and AM iterations (replayed 50-drone plans: settled 1.35 -> 0.87 ms).
-    The checks imply `verify`'s: a neighbour's ellipsoid scaled by s >= 1 has metric m / s, and its floor
-    times s is at least the usual floor, so m / s >= floor_s gives m >= floor."""
+    The strict check implies the usual one: a neighbour's ellipsoid scaled by s >= 1 has metric m / s, and
+    its floor times s is at least the usual floor, so m / s >= floor_s gives m >= floor."""
     X = _solve(q_cost, l_cost)
     coeffs = np.vstack([c_fix, X])
     positions = B.W @ coeffs
-    velocities = B.Wd @ coeffs
-    accelerations = B.Wdd @ coeffs
-    p, v, a = positions[1:], velocities[1:], accelerations[1:]
-    g = params.gravity
-    if float(np.einsum("ij,ij->i", v, v).max()) > params.v_max**2:
-        return None
-    thrust = np.linalg.norm(a + np.array([0.0, 0.0, g]), axis=1)
-    if thrust.max() > params.f_max_g * g or thrust.min() < params.f_min_g * g:
-        return None
-    lo, hi = world.bounds
-    r = params.drone_radius
-    if bool((p < lo + r).any()) or bool((p > hi - r).any()):
-        return None
-    if xi_all.shape[0]:
-        metric = np.linalg.norm((p[None] - xi_all[:, 1:]) / semi_nb[:, None, :], axis=2)  # samples 1..K-1
-        if bool((metric < nb_floor[:, 1:]).any()):
-            return None
-    if float(world.distance(p).min()) < params.clearance_radius:
+    if not verify(
+        positions, B.Wd @ coeffs, B.Wdd @ coeffs, xi_all, world, params, semi=semi_nb, strict=True
+    ).ok:
         return None
     return Plan(
         trajectory=Trajectory(coeffs=coeffs, t0=state.t, horizon=params.horizon_s),

@@ -420,11 +420,10 @@ class Agent:
         """Validate and take in every neighbour plan waiting in the plan subscriber's queue (main thread)."""
         if self._plan_sub is None:
             return 0
-        if self.cpu_start is None:
-            return drain(self._plan_sub, self.plan_rx.on_sample)
-        c0 = time.thread_time_ns()  # from the first tick on: the CPU of receiving plans, wherever it falls
+        c0 = time.thread_time_ns()
         n = drain(self._plan_sub, self.plan_rx.on_sample)
-        self.cpu_ns["plans_rx"] += time.thread_time_ns() - c0
+        if self.cpu_start is not None:  # from the first tick on: receiving plans' CPU, wherever it falls
+            self.cpu_ns["plans_rx"] += time.thread_time_ns() - c0
         return n
 
     def _next(self, timeout: float) -> bool:

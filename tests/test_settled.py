@@ -94,7 +94,7 @@ def test_a_minimiser_breaking_speed_or_thrust_is_left_to_am(p, v, a):
 
 def test_a_minimiser_leaving_the_workspace_is_left_to_am():
     low = np.array([0.0, 0.0, 0.15])  # a goal 5 cm above the lowest a drone centre may go (floor + radius)
-    # sinking at 0.3 m/s: the minimiser dips to z = -0.035 (speed and thrust within limits)
+    # sinking at 0.3 m/s: the minimiser dips to z = 0.053, under floor + radius (speed, thrust within limits)
     state = DroneState(t=2.0, p=low.copy(), v=np.array([0.0, 0.0, -0.3]), a=np.zeros(3))
     result = plan(state, Guidance(goal=low, attractor=low, final_goal=low), [], WORLD, P)
     assert result.message != "settled"
