@@ -21,12 +21,14 @@ whose tick-(k-1) plans the sim accepted (``ClockMsg.accepted``, scenario order).
 ``AgentCore.step(state_k, [tick-(k-1) plans of the others, in that order])`` and publishes its tick-k plan.
 That makes the result independent of the order plans of different publishers arrive in.
 
-Neighbours the sim did not accept (deadline missed) or whose liveliness is gone are held in place: a
-trajectory that stays where their last known plan puts them at t_k -- for a dead drone exactly where the sim's
-``agent_lost`` event says it stopped: a tick that knows a neighbour died waits for that event (bounded by
-``plan_wait_s``), since holding it where its last plan puts it at t_k, one tick after the sim stopped it, was
-measured to cost a (slight) ellipsoid violation against the dead drone. Each transition is announced once
-with an event ``neighbour_stale`` / ``neighbour_lost`` (and ``neighbour_back`` when fresh plans resume).
+Neighbours the sim did not accept (deadline missed) or whose liveliness is gone are predicted by the last
+plan of theirs the sim accepted (``_NeighbourInfo.flown_plan``), held at its end beyond its horizon: that is
+what the sim flies them along -- a dead drone's autopilot keeps its last trajectory and stops at its end
+(`sim.core.Simulator.remove`), so the prediction is right whenever the death is noticed. (Session 7 held a
+dead drone where the sim had stopped it dead; in realtime the agents learnt of that up to 0.17 s later and
+one run in three collided with it.) A neighbour known only from the sim's ``agent_lost`` event (dead before
+any plan of it arrived) is held at its ``rest_at``. Each transition is announced once with an event
+``neighbour_stale`` / ``neighbour_lost`` (and ``neighbour_back`` when fresh plans resume).
 
 Lockstep with injected faults (``--latency-ms/--jitter-ms/--loss/--duplicate/--reorder``, ``--link-fault``):
 faults live in *sim time*, so a run is still a deterministic function of (scenario, fault seed). A plan
@@ -46,7 +48,7 @@ deliverable at ``t0 + d`` (d = delay + jitter, per-link seeded draws; dropped on
    horizon the trajectory holds its end point -- held in place. Holding a stale but moving neighbour at its
    current position instead was measured to be unsafe: after a CPU stall two drones swapping through the
    centre each held the other in place and collided. Lost (dead) neighbours, and neighbours the sim did not
-   accept, are held in place.
+   accept, are predicted by the freshest delivered plan of a tick the sim accepted.
 
 Realtime (``--mode realtime``, `Agent.run_realtime`): the agent replans every ``replan_period_s`` of wall time
 with the freshest data. Planning takes time and plans travel, so a plan computed now must start where the
@@ -57,8 +59,8 @@ drone *will be* when the sim starts flying it: the agent estimates the sim time 
 ``t_apply`` and the sim splices plans by their t0 (`sim.process`), so the switch from the previous plan to the
 new one is continuous. Neighbours: the freshest plan each (faults in wall time: ``poll(time.monotonic())``);
 older than ``stale_after_s`` (sim time since its t0) -> stale as in lockstep (event; still predicted by its
-last plan); lost -> held in place where the sim keeps it. An own state older than ``state_stale_s`` (wall)
-is not planned from (``input_timeout`` event).
+last plan); lost -> still predicted by its last plan, which the sim flies it to the end of. An own state
+older than ``state_stale_s`` (wall) is not planned from (``input_timeout`` event).
 
 Every receiver only accepts its legitimate senders (clock and state: the sim; goals: the coordinator or the
 sim; plans: ``--peers``, else any valid id; sim events: the sim), so forged or malformed traffic is rejected
@@ -250,8 +252,20 @@ class _NeighbourInfo:
     stale: bool = False
     latest: PlanMsg | None = None  # the newest delivered plan (realtime)
     arrived: int = -1  # the newest tick physically received (before fault injection)
-    hold_at: np.ndarray | None = None  # where the sim keeps it after its death (its agent_lost event)
+    rest_at: np.ndarray | None = None  # where the sim says it comes to rest after its death (agent_lost)
     lost_announced: bool = False  # the neighbour_lost event went out
+    accepted_tick: int = -1  # lockstep: the newest tick whose plan of it the sim accepted (the clock says)
+    flown: PlanMsg | None = None  # the newest plan known of a tick <= accepted_tick
+
+    def flown_plan(self) -> PlanMsg | None:
+        """The newest plan known of a tick the sim accepted: what the sim flies it along until a newer one
+        is accepted (lockstep; under injected faults the accepted one may not have been delivered yet)."""
+        best = self.flown
+        for t, m in self.plans.items():
+            if t <= self.accepted_tick and (best is None or best.tick is None or t > best.tick):
+                best = m
+        self.flown = best
+        return best
 
     def before(self, k: int) -> PlanMsg | None:
         """The newest plan of a tick before ``k``."""
@@ -378,7 +392,7 @@ class Agent:
             if msg.tick is not None:
                 info.plans[msg.tick] = msg
             info.latest = msg
-            if info.hold_at is None:
+            if info.rest_at is None:  # liveliness came back (the sim never declared it dead)
                 info.lost = False
             self.exchange_ms.append(1000.0 * (rec.rx_wall - msg.stamp))
         elif kind == "arrived":
@@ -408,7 +422,13 @@ class Agent:
                     p = np.array(pos, dtype=np.float64)
                     if np.all(np.isfinite(p)):
                         info = self.neighbours.setdefault(j, _NeighbourInfo())
-                        info.lost, info.hold_at = True, p
+                        info.lost = True
+                        rest = ev.data.get("rest_at")
+                        if isinstance(rest, tuple) and len(rest) == 3:
+                            r = np.array(rest, dtype=np.float64)
+                            info.rest_at = r if np.all(np.isfinite(r)) else p
+                        else:
+                            info.rest_at = p
         elif kind == "alive":
             pe: PresenceEvent = item
             if pe.role == Role.AGENT and pe.id != self.id and not pe.alive:
@@ -544,6 +564,9 @@ class Agent:
         if self.cpu_start is None:
             self.cpu_start = (c0, time.process_time())
         accepted = [j for j in (clk.accepted or ()) if j != self.id]
+        for j in accepted:
+            info_j = self.neighbours.setdefault(j, _NeighbourInfo())
+            info_j.accepted_tick = max(info_j.accepted_tick, k - 1)
         step = clk.mission_step if clk.mission_step is not None else self.mission_step
 
         def inputs_ready() -> bool:
@@ -551,9 +574,6 @@ class Agent:
                 return False
             if step not in self.goals:
                 return False
-            nbs = self.neighbours.values()
-            if any(i.lost and i.hold_at is None and i.before(k) is not None for i in nbs):
-                return False  # a neighbour died: wait for the sim's agent_lost (where it keeps the drone)
             if self.fault_injector is not None:  # arrived (whatever the injector does with it), not delivered
                 return all(self.neighbours.get(j, _NeighbourInfo()).arrived >= k - 1 for j in accepted)
             return all(k - 1 in self.neighbours.get(j, _NeighbourInfo()).plans for j in accepted)
@@ -644,38 +664,42 @@ class Agent:
             info = self.neighbours[j]
             if j in fresh:
                 continue
-            last = info.before(k)  # plans of tick >= k are from this tick or later: not seen yet
+            last = info.flown_plan()
             if last is None:
-                continue  # it never planned before this tick (e.g. at tick 0)
-            why = "lost" if info.lost else f"not accepted (last plan tick {last.tick})"
-            out.append(neighbour_cls(j, self._hold(j, info, last, t, t, why, trajectory_cls)))
+                last = info.before(k)  # never accepted (a first-tick miss); plans of tick >= k: unseen
+            traj = self._unrenewed(j, info, t, last, "lost" if info.lost else "not accepted", trajectory_cls)
+            if traj is not None:
+                out.append(neighbour_cls(j, traj))
         return out
 
-    def _hold(
-        self,
-        j: str,
-        info: _NeighbourInfo,
-        last: PlanMsg,
-        t: float,
-        t_hold: float,
-        why: str,
-        trajectory_cls: Any,
-    ) -> Trajectory:
-        """``j`` held in place (lost, not accepted): an event on the transition; a trajectory staying put."""
+    def _unrenewed(
+        self, j: str, info: _NeighbourInfo, t: float, last: PlanMsg | None, why: str, trajectory_cls: Any
+    ) -> Trajectory | None:
+        """``j`` flies on without a new plan (lost, or not accepted): predicted by ``last`` (see the module
+        docstring), with an event on the transition; ``None`` if nothing is known of it."""
         assert self.params is not None
-        traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
-        p = info.hold_at if info.hold_at is not None else traj.position(min(t, last.t0 + last.horizon))[0]
+        if last is None:
+            if info.rest_at is None:
+                return None  # it never planned (e.g. at tick 0)
+            traj = held_trajectory(info.rest_at, t, self.params.horizon_s, self.params.degree)
+            rest = info.rest_at
+        else:
+            traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
+            rest = last.coeffs[-1]
         if info.lost and not info.lost_announced:
             info.stale = info.lost_announced = True
             self.count("neighbour_lost")
-            log.warning("t=%.3f: neighbour %s lost; held at %s", t, j, np.round(p, 3).tolist())
-            self.event(EventKindAgent.NEIGHBOUR_LOST, t=t, id=j, position=[float(x) for x in p])
-        elif not info.lost and not info.stale:
-            info.stale = True
-            self.count("neighbour_stale")
-            log.warning("t=%.3f: neighbour %s stale (%s); held in place", t, j, why)
-            self.event(EventKindAgent.NEIGHBOUR_STALE, t=t, id=j, last_t0=last.t0, why=why)
-        return held_trajectory(p, t_hold, self.params.horizon_s, self.params.degree)
+            log.warning(
+                "t=%.3f: neighbour %s lost; predicted by its last plan to its end, %s",
+                t, j, np.round(rest, 3).tolist(),
+            )
+            self.event(
+                EventKindAgent.NEIGHBOUR_LOST, t=t, id=j, rest_at=[float(x) for x in rest],
+                last_t0=None if last is None else last.t0,
+            )
+        elif not info.lost and last is not None:
+            self._stale(j, info, t, last, why)
+        return traj
 
     def _stale(self, j: str, info: _NeighbourInfo, t: float, last: PlanMsg, why: str) -> None:
         """``j``'s freshest plan is older than ``stale_after_s``: announced once; the caller still uses it."""
@@ -696,28 +720,31 @@ class Agent:
     ) -> list[Neighbour]:
         """Lockstep under injected faults (module docstring): per neighbour the freshest plan delivered by t_k
         (of a tick < k) as is, stale ones too (older than ``stale_after_s``: an event); lost or not accepted
-        -> held in place."""
+        -> predicted by the freshest delivered plan of a tick the sim accepted."""
         out = []
         acc = set(accepted)
         order = [*accepted, *sorted(j for j in self.neighbours if j not in acc)]
         for j in order:
             info = self.neighbours.get(j)
             last = None if info is None else info.before(k)
-            if info is None or last is None:
+            if info is None:
                 continue
-            age = t - last.t0
             if info.lost or j not in acc:
                 why = "lost" if info.lost else "not accepted"
-                traj = self._hold(j, info, last, t, t, why, trajectory_cls)
+                held = self._unrenewed(j, info, t, info.flown_plan() or last, why, trajectory_cls)
+                if held is not None:
+                    out.append(neighbour_cls(j, held))
+                continue
+            if last is None:
+                continue
+            age = t - last.t0
+            if age > self.opts.stale_after_s + 1e-9:
+                self._stale(j, info, t, last, f"age {age:.3f} s")
             else:
-                if age > self.opts.stale_after_s + 1e-9:
-                    self._stale(j, info, t, last, f"age {age:.3f} s")
-                else:
-                    self._fresh(j, info, t)
-                if last.tick != k - 1:
-                    self.count("delayed_plans_used")
-                traj = trajectory_cls(last.coeffs, last.t0, last.horizon)
-            out.append(neighbour_cls(j, traj))
+                self._fresh(j, info, t)
+            if last.tick != k - 1:
+                self.count("delayed_plans_used")
+            out.append(neighbour_cls(j, trajectory_cls(last.coeffs, last.t0, last.horizon)))
         return out
 
     # ---------------------------------------------------------------- realtime
@@ -808,20 +835,19 @@ class Agent:
         for j in sorted(self.neighbours):
             info = self.neighbours[j]
             last = info.latest
+            if info.lost:  # the sim flies a dead drone's last plan to its end (module docstring)
+                held = self._unrenewed(j, info, sim_now, last, "lost", Trajectory)
+                if held is not None:
+                    neighbours.append(Neighbour(j, held))
+                continue
             if last is None:
                 continue
             age = sim_now - last.t0
-            if info.lost and info.hold_at is not None:  # where the sim keeps the dead drone
-                traj = self._hold(j, info, last, sim_now, t_apply, "lost", Trajectory)
-            elif info.lost:  # until the sim notices the death too, it flies the drone's last plan
-                traj = Trajectory(last.coeffs, last.t0, last.horizon)
+            if age > self.opts.stale_after_s:
+                self._stale(j, info, sim_now, last, f"age {age:.3f} s")
             else:
-                if age > self.opts.stale_after_s:
-                    self._stale(j, info, sim_now, last, f"age {age:.3f} s")
-                else:
-                    self._fresh(j, info, sim_now)
-                traj = Trajectory(last.coeffs, last.t0, last.horizon)
-            neighbours.append(Neighbour(j, traj))
+                self._fresh(j, info, sim_now)
+            neighbours.append(Neighbour(j, Trajectory(last.coeffs, last.t0, last.horizon)))
         wait_ms = 1000.0 * (time.perf_counter() - w0)
         plan = self.core.step(start, neighbours)
         self._publish_plan(plan, self.ticks)

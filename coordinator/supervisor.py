@@ -795,7 +795,8 @@ class Supervisor:
                     "sim_detected": bool(lost),
                     "sim_removed_at_s": lost.get("t"),
                     "sim_detection_latency_s": (det - k["killed_wall"]) if det is not None else None,
-                    "held_at": lost.get("position"),
+                    "position_at_detection": lost.get("position"),
+                    "rest_at": lost.get("rest_at"),  # it flies its last plan to its end and stays there
                     "agents_noticed": len(reporters),
                     "agent_notice_latency_max_s": (max(reporters.values()) - k["killed_wall"])
                     if reporters

@@ -16,7 +16,8 @@ Flight phases, per drone, each on its own worker thread so a drone that does not
   (or, with ``--require-all``, nobody flies: the airborne ones land and the bridge exits with status 6).
 * FLY: the newest plan (by ``t0``) is sampled at mission time ``t`` -> position, velocity, acceleration
   setpoint. Loss of plans (none newer than ``plan_stale_s``; the agent died or its link did): ``hold``
-  hovers at the last setpoint until plans come back, ``land`` lands that drone (fleet ``on_plan_loss``).
+  flies on along the last plan to its end and hovers there until plans come back (what the sim does with a
+  dead agent's drone, and what the other agents predict), ``land`` lands that drone (fleet ``on_plan_loss``).
 * A vehicle whose state estimate stops for ``state_timeout_s`` is lost: reported, told to land, and its
   state is no longer published -- its agent starves, and the other agents hold it where its last plan put it.
 * LAND: when every flying drone has arrived (measured position within the arrival radius of its goal, then
@@ -315,7 +316,6 @@ class DroneWorker(threading.Thread):
     def _fly(self) -> None:
         self._set_phase(Phase.FLY)
         b = self.bridge
-        hold_sp: list[Setpoint | None] = [None]
         hold_since = [0.0]
 
         def make(_elapsed: float) -> Setpoint | None:
@@ -331,15 +331,15 @@ class DroneWorker(threading.Thread):
                     self.report("plan_loss", action=str(self.link.on_plan_loss), age=age)
                     self.phase = Phase.HOLD
                     hold_since[0] = now
-                    hold_sp[0] = Setpoint.hold(
-                        self.last_sp.p if self.last_sp is not None else self.start_pose
-                    )
                 if self.link.on_plan_loss is PlanLoss.LAND or now - hold_since[0] > self.link.hold_timeout_s:
                     if not self.land_flag.is_set():
                         log.warning("%s: no plans for %.1f s: landing", self.id, now - hold_since[0])
                     self.land_flag.set()
-                return hold_sp[0]
-            if self.phase is Phase.HOLD:
+                if traj is None:
+                    return Setpoint.hold(self.start_pose)
+                # On along the last plan to its end, then hover there: what the sim does with a dead agent's
+                # drone and what the other agents predict from that plan (`sim.core.Simulator.remove`).
+            elif self.phase is Phase.HOLD:
                 log.info("%s: plans back", self.id)
                 self.report("plans_back")
                 self.phase = Phase.FLY

@@ -31,8 +31,8 @@ Keys:
 * ``connect_timeout_s``: a drone not connected (link, TOC / heartbeat) by then is reported and left out;
 * ``takeoff_speed_mps``, ``land_speed_mps``: speeds of the climb to the start pose and the descent;
 * ``plan_stale_s``: a plan older than this (no newer one) counts as lost plans; then ``on_plan_loss``:
-  ``hold`` (hover where the last plan put it -- where the other agents hold a stale neighbour -- and land
-  after ``hold_timeout_s`` without plans) or ``land`` at once;
+  ``hold`` (fly on along the last plan to its end and hover there -- where the other agents expect a
+  neighbour without new plans -- and land after ``hold_timeout_s`` without plans) or ``land`` at once;
 * ``state_timeout_s``: no state estimate from the vehicle for this long -> the drone is lost (reported,
   commanded to land, left out of the swarm).
 """

@@ -238,10 +238,11 @@ class Simulator:
 
     # ------------------------------------------------------------------ inputs
 
-    def set_plan(self, drone_id: str, plan: Trajectory) -> None:
-        """Fly `plan` from now on. Ignored for a removed drone."""
+    def set_plan(self, drone_id: str, plan: Trajectory, *, sent_before_removal: bool = False) -> None:
+        """Fly `plan` from now on. Ignored for a removed drone, unless its agent sent the plan before it died
+        (realtime: a plan received, not yet due, when the death was noticed -- its autopilot has it too)."""
         rec = self._rec[self._idx(drone_id)]
-        if rec.removed_at is None:
+        if rec.removed_at is None or sent_before_removal:
             rec.plan = plan
 
     def record_plan_stats(self, drone_id: str, solve_ms: float, status: PlanStatus | str) -> None:
@@ -261,14 +262,24 @@ class Simulator:
         self._start_mission_step(self._goal_map(goals))
 
     def remove(self, drone_id: str) -> None:
-        """A dead drone: it stays where it is, at rest, an obstacle the others are still checked against."""
+        """A drone whose agent is gone: it gets no new plans, flies the one it has to its end and stays there
+        (`rest_point`) -- what a trajectory-following autopilot does with its last setpoints, and what the
+        other agents predict from that same plan, so there is no moment when they expect it somewhere it is
+        not. Without a plan it holds where it is. It stays an obstacle the others are checked against, and
+        it no longer arrives."""
         i = self._idx(drone_id)
         rec = self._rec[i]
         if rec.removed_at is None:
             rec.removed_at = self.t
-            rec.plan = None
-            self._v[i] = 0.0
-            self._a[i] = 0.0
+            if rec.plan is None:
+                rec.hover = self._p[i].copy()
+
+    def rest_point(self, drone_id: str) -> Array:
+        """Where a drone comes to rest if it gets no new plan: its plan's end point, else its hover point."""
+        rec = self._rec[self._idx(drone_id)]
+        if rec.plan is None:
+            return rec.hover.copy()
+        return np.asarray(rec.plan.coeffs[-1], dtype=np.float64).copy()
 
     # ------------------------------------------------------------------ stepping
 
@@ -311,7 +322,6 @@ class Simulator:
             p_ref[:, flying], v_ref[:, flying], a_ref[:, flying] = (
                 x.transpose(1, 0, 2) for x in (pp, vv, aa)
             )
-        dead = np.array([r.removed_at is not None for r in self._rec])
         if self.dynamics is DynamicsModel.PERFECT:
             p, v, a = p_ref, v_ref, a_ref
             hovering = np.array([r.plan is None for r in self._rec])
@@ -322,7 +332,6 @@ class Simulator:
             for j in range(s):
                 pk, vk, ak = point_mass_step(pk, vk, p_ref[j], v_ref[j], a_ref[j], h, self.point_mass)
                 p[j], v[j], a[j] = pk, vk, ak
-        p[:, dead], v[:, dead], a[:, dead] = self._p[dead], 0.0, 0.0
         return p, v, a
 
     def _hover_points(self) -> Array:
@@ -333,7 +342,7 @@ class Simulator:
         hit, first = first_within(times, p, goals, self.safety.arrival_radius)
         events = []
         for i, rec in enumerate(self._rec):
-            if hit[i] and not rec.reached:
+            if hit[i] and not rec.reached and rec.removed_at is None:
                 rec.reached = True
                 # (the last sub-step is at t_(k-1) + dt, which can round past t_k = k dt: an arrival there was
                 # dated 2.5000000000000004 s in a 2.5 s run; the sub-step times stay as they are, so that

@@ -14,9 +14,12 @@ Lockstep tick k, as the sim sees it (the agent's side: `agent.process`):
 3. apply the answers in scenario order (``set_plan``, ``record_plan_stats``; the run digest), ``step()``:
    collision and arrival events; stop at ``sim.done``.
 
-An agent whose liveliness disappears is removed from the simulation (`Simulator.remove`: it stays where it is,
-at rest, an obstacle the others are still checked against) and no longer waited for; the ``agent_lost`` event
-carries where it stopped (agents hold it exactly there) and when the loss was seen (``detected_wall``).
+An agent whose liveliness disappears is removed from the simulation and no longer waited for
+(`Simulator.remove`): its drone gets no new plans, flies the last one it got to its end and stays there, an
+obstacle the others are still checked against -- what an autopilot does with its last trajectory, and what
+the other agents predict from that same plan (realtime: a plan received before the death was noticed and not
+yet due is still spliced in; the agents have it too). The ``agent_lost`` event carries where the drone was
+when the loss was seen (``position``), where it comes to rest (``rest_at``), and when (``detected_wall``).
 
 Realtime (``--mode realtime``): the sim runs on wall time, sim time = wall seconds since the start. It
 integrates at its integration rate (``replan_period_s / substeps``; one `Simulator` step per integration step,
@@ -245,15 +248,26 @@ class SimProcess:
         self.answers.pop(drone_id, None)
         self.sim.remove(drone_id)
         position = [float(x) for x in self.sim.state(drone_id).p]
+        queued = self.pending.get(drone_id) or []
+        last = queued[-1] if queued else None  # realtime: still spliced in when due (`_splice`)
+        rest = last.coeffs[-1] if last is not None else self.sim.rest_point(drone_id)
+        rest_at = [float(x) for x in rest]
         wall = time.time() if detected_wall is None else detected_wall
         self.lost_info[drone_id] = {
             "t": self.sim.t,
             "reason": why,
             "position": position,
+            "rest_at": rest_at,
             "detected_wall": wall,
         }
-        log.warning("t=%.3f agent %s removed: %s; stays at %s", self.sim.t, drone_id, why, position)
-        self.event("agent_lost", t=self.sim.t, id=drone_id, reason=why, position=position, detected_wall=wall)
+        log.warning(
+            "t=%.3f agent %s removed: %s; at %s, flies its last plan to rest at %s",
+            self.sim.t, drone_id, why, position, rest_at,
+        )
+        self.event(
+            "agent_lost", t=self.sim.t, id=drone_id, reason=why, position=position, rest_at=rest_at,
+            detected_wall=wall,
+        )
 
     def _pump(self, until: Callable[[], bool], deadline: float) -> bool:
         """Handle inbox items until ``until()`` or the monotonic ``deadline`` (or stop)."""
@@ -401,7 +415,9 @@ class SimProcess:
         """Apply, per drone, the newest received plan whose t0 falls before the end of this step."""
         sim = self.sim
         horizon_end = sim.t + h + 1e-9
-        for d in self.live_agents():
+        for d in self.ids:
+            if d in self.lost and not self.pending[d]:
+                continue
             queue_d = self.pending[d]
             if queue_d:
                 due = [m for m in queue_d if m.t0 <= horizon_end]
@@ -414,8 +430,11 @@ class SimProcess:
                     else:
                         if lateness > 1e-9:
                             self.late_plans += 1
-                        sim.set_plan(d, Trajectory(msg.coeffs, msg.t0, msg.horizon))
+                        plan = Trajectory(msg.coeffs, msg.t0, msg.horizon)
+                        sim.set_plan(d, plan, sent_before_removal=d in self.lost)
                         self.flown_t0[d] = msg.t0
+            if d in self.lost:
+                continue
             t0 = self.flown_t0[d]
             age = sim.t - (0.0 if t0 is None else t0)
             if age > DEFAULT_STALE_AFTER_S and d not in self.plan_stale:

@@ -167,6 +167,7 @@ def _check_kill(r: dict[str, Any], victim: str) -> dict[str, Any]:
     assert k["id"] == victim and k["sim_detected"]
     assert 0.0 <= k["sim_detection_latency_s"] < 1.0
     assert k["agents_noticed"] == len(r["per_drone"]) - 1
+    assert len(k["rest_at"]) == 3 and all(math.isfinite(x) for x in k["rest_at"])  # it flies on to there
     assert r["per_drone"][victim]["removed_at_s"] is not None
     others = [d for d in r["per_drone"] if d != victim]
     assert all(r["per_drone"][d]["reached"] for d in others)

@@ -97,6 +97,25 @@ def test_planless_drone_hovers_and_removed_drone_is_an_obstacle() -> None:
     assert s.drones[0].removed_at_s == 0.0 and s.drones[0].reached  # a started at its goal
 
 
+@pytest.mark.parametrize("dynamics", ["perfect", "point_mass"])
+def test_removed_drone_flies_its_last_plan_to_its_end_and_stays(dynamics: str) -> None:
+    # Its autopilot keeps its last trajectory, which the others predict: the sim must not stop it dead.
+    a0, a1 = np.array([0.0, 0.0, Z]), np.array([2.0, 0.0, Z])
+    sim = Simulator(world(), [DroneSpec("a", a0, a1)], dynamics=dynamics)
+    plan = rest_to_rest(a0, a1, 0.0)
+    sim.set_plan("a", plan)
+    sim.run_plans(5)
+    sim.remove("a")
+    np.testing.assert_allclose(sim.rest_point("a"), a1)
+    sim.set_plan("a", rest_to_rest(sim.state("a").p, a0, sim.t))  # ignored: dead
+    sim.run_plans(5)
+    np.testing.assert_allclose(sim.state("a").p, plan.position(sim.t)[0], atol=0.05)
+    sim.run_plans(int(plan.horizon / sim.dt) + 20)
+    np.testing.assert_allclose(sim.state("a").p, a1, atol=1e-3)
+    assert np.linalg.norm(sim.state("a").v) < 1e-2
+    assert not sim.reached("a")  # a dead drone no longer arrives
+
+
 def test_missions_advance_after_everyone_arrived() -> None:
     a0, a1 = np.array([0.0, 0.0, Z]), np.array([1.0, 0.0, Z])
     sim = Simulator(world(), [DroneSpec("cf1", a0, a1)], missions=[{"cf1": a0}], time_limit_s=20.0)
