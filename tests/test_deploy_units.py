@@ -4,9 +4,13 @@ segments, the run comparison helpers, and the CLI's one-line errors. No radios, 
 from __future__ import annotations
 
 import math
+import queue
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,8 +18,18 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
+from deploy.bridge import DroneWorker, Phase
 from deploy.compare import arrival_point, point_to_polyline
-from deploy.fleet import BUILTIN, Backend, FleetError, PlanLoss, SetpointKind, load_fleet, parse_fleet
+from deploy.fleet import (
+    BUILTIN,
+    Backend,
+    DroneLink,
+    FleetError,
+    PlanLoss,
+    SetpointKind,
+    load_fleet,
+    parse_fleet,
+)
 from deploy.frames import (
     UnitError,
     check_int16_mm,
@@ -28,6 +42,7 @@ from deploy.frames import (
     yaw_ned_to_enu,
 )
 from deploy.vehicle import min_jerk
+from transport.schema import PlanMsg
 
 REPO = Path(__file__).resolve().parents[1]
 finite = st.floats(-1e3, 1e3, allow_nan=False)
@@ -235,3 +250,33 @@ def test_compare_rejects_an_empty_or_missing_log_with_one_line(tmp_path: Path) -
         )
         assert out.returncode == 2, out.stderr
         assert out.stderr.strip().startswith("compare: error:") and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_plan_loss_hold_flies_on_along_the_last_plan_to_its_end() -> None:
+    """On plan loss with ``hold`` a drone keeps flying its last plan and hovers at its end -- what the sim
+    does with a dead agent's drone and what the other agents predict -- then lands after ``hold_timeout_s``.
+    (It used to hover where it was when the loss was noticed, while the others expected it further on.)"""
+    sent: list[tuple[float, np.ndarray]] = []
+    fresh = SimpleNamespace(age=lambda: 0.0)
+    vehicle = SimpleNamespace(state=lambda: fresh, last_command_acc=None,
+                              send_setpoint=lambda sp: sent.append((time.monotonic(), sp.p.copy())))
+    link = DroneLink(id="cf1", uri=None, url=None, system_id=1, component_id=1, frame_offset=(0.0, 0.0, 0.0),
+                     command_rate_hz=100.0, setpoint=SetpointKind.FULL_STATE, connect_timeout_s=1.0,
+                     takeoff_speed_mps=0.5, land_speed_mps=0.5, plan_stale_s=0.15, on_plan_loss=PlanLoss.HOLD,
+                     hold_timeout_s=0.9, state_timeout_s=5.0)
+    m0 = time.monotonic()
+    bridge = SimpleNamespace(inbox=queue.SimpleQueue(), mission_m0=m0,
+                             mission_time=lambda now=None: (now or time.monotonic()) - m0)
+    worker = DroneWorker(vehicle, link, np.array([0.0, 0.0, 1.0]), bridge)  # type: ignore[arg-type]
+    coeffs = np.linspace([0.0, 0.0, 1.0], [1.0, 0.0, 1.0], 11)  # 1 m along x in 0.5 s
+    worker.slot.put(PlanMsg(sender="cf1", seq=1, stamp=0.0, coeffs=coeffs, t0=0.0, horizon=0.5, status="ok",
+                            iterations=1, solve_ms=1.0, residuals={}, neighbours_used=0), m0)  # the only plan
+    fly = threading.Thread(target=worker._fly, daemon=True)
+    fly.start()
+    fly.join(timeout=5.0)
+    assert not fly.is_alive() and worker.land_flag.is_set()  # landing after hold_timeout_s
+    assert worker.phase is Phase.HOLD and worker.plan_loss_events == 1
+    after_loss = [p for t, p in sent if t - m0 > 0.2]  # the plan was lost at 0.15 s, 0.3 m along it
+    assert after_loss and after_loss[0][0] > 0.3
+    np.testing.assert_allclose(after_loss[-1], [1.0, 0.0, 1.0], atol=1e-9)  # the plan's end, held
+    assert max(p[0] for _, p in sent) <= 1.0 + 1e-9
