@@ -646,7 +646,8 @@ class Agent:
     def _neighbours(
         self, k: int, t: float, accepted: Sequence[str], neighbour_cls: Any, trajectory_cls: Any
     ) -> list[Neighbour]:
-        """Accepted tick-(k-1) plans in the clock's order, then everyone else known, held in place."""
+        """Accepted tick-(k-1) plans in the clock's order, then everyone else known, by the last plan of
+        theirs the sim accepted."""
         assert self.params is not None
         out = []
         fresh = set()

@@ -17,7 +17,7 @@ from transport.keys import DEFAULT_SWARM
 EXIT_CANNOT_FLY = 3  # the goal or start cannot be flown (GuidanceError); the others: transport.process
 DEFAULT_PLAN_WAIT_S = 5.0  # wall-clock bound on waiting for a tick's inputs
 DEFAULT_GOAL_WAIT_S = 120.0  # wall-clock bound on waiting for the first goal
-DEFAULT_STALE_AFTER_S = 0.5  # a neighbour plan older than this (sim s since its t0) is stale: held in place
+DEFAULT_STALE_AFTER_S = 0.5  # a neighbour plan older than this (sim s since its t0) is stale: an event
 DEFAULT_CONNECT_RETRY_S = 10.0  # how long an agent retries opening its zenoh session (the router may be late)
 DEFAULT_STATE_STALE_S = 0.5  # realtime: an own state older than this (wall s) is not planned from
 
@@ -55,7 +55,8 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
         "--stale-after-s",
         type=float,
         default=DEFAULT_STALE_AFTER_S,
-        help="a neighbour plan older than this (s since its t0) is held in place (default %(default)s)",
+        help="a neighbour plan older than this (s since its t0) makes it stale: an event; still predicted by "
+        "that plan (default %(default)s)",
     )
     parser.add_argument(
         "--lead-s",

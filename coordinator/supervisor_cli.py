@@ -62,7 +62,8 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
         "--stale-after-s",
         type=float,
         default=None,
-        help="a neighbour plan older than this (sim s) is held in place (default 0.5)",
+        help="a neighbour plan older than this (sim s) makes it stale: an event; still predicted by "
+        "that plan (default 0.5)",
     )
     g.add_argument("--lead-s", type=float, default=None, help="realtime: planning lead (default 1 period)")
     hw = parser.add_argument_group("hardware backend (deploy/; pip install 'swarmx[hw]')")
