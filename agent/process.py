@@ -796,6 +796,9 @@ class Agent:
                 nd = self.fault_injector.next_due()
             remaining = until_mono - now
             if remaining <= 0:
+                # Behind (a long solve): still take in what came meanwhile, without waiting -- above all the
+                # newest own state, else the next cycle plans from one as old as that solve, or not at all.
+                self._next(0.0)
                 return
             timeout = remaining if nd is None else min(remaining, max(0.0, nd - now))
             self._next(min(timeout, POLL_S))
