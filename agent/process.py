@@ -759,7 +759,7 @@ class Agent:
                 log.error("no state received within %.0f s", self.opts.goal_wait_s)
                 self.event(EventKindAgent.FAULT, reason="no_state")
             return EXIT_OK
-        next_wall = time.monotonic()
+        next_wall = time.monotonic() + self.replan_phase(period)
         state_timed_out = False
         while not (self.stop or self.done):
             self._rt_wait(next_wall)
@@ -784,6 +784,16 @@ class Agent:
             state_timed_out = False
             self.realtime_cycle(st, st.t + (now - self.state_rx_mono), lead)
         return EXIT_OK
+
+    def replan_phase(self, period: float) -> float:
+        """This agent's offset within the replan period (realtime): the swarm's agents spread evenly over it
+        (by their place in ``--peers``, else by a hash of the id), instead of all solving at the same
+        moment -- on a shared host that burst starved the sim's integration steps and delayed every plan."""
+        peers = self.opts.peers
+        if peers:
+            order = list(peers) if self.id in peers else [*peers, self.id]
+            return period * order.index(self.id) / len(order)
+        return period * (zlib.crc32(self.id.encode()) % 1000) / 1000.0
 
     def _rt_wait(self, until_mono: float) -> None:
         """Handle the inbox (and release fault-delayed plans on time) until ``until_mono``."""
