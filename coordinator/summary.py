@@ -52,9 +52,13 @@ def summary_table(results: Mapping[str, Any]) -> Table:
         t.add_row("planner", f"mean iterations {_num(stats.get('mean_iterations'), '.1f')}; {statuses}")
     if "wall_time_s" in results:
         t.add_row("wall time", _num(results["wall_time_s"], ".1f", " s"))
+    lost = results.get("agents_lost_detail") or {}
     for i, d in failed_drones(results).items():
         far = d.get("final_goal_distance_m")
         detail = f"not at goal ({_num(far, '.2f', ' m')} away)" if far is not None else "not at goal"
+        if d.get("removed_at_s") is not None:  # its agent died: say so first
+            why = (lost.get(i) or {}).get("reason", "agent lost")
+            detail = f"{why} at {_num(d['removed_at_s'], '.2f', ' s')}, {detail}"
         t.add_row(
             f"  {i}",
             f"[red]{detail}[/red]; infeasible plans {d['infeasible_plans']}/{d.get('plans', '?')}, "

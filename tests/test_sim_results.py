@@ -104,3 +104,26 @@ def test_single_drone_without_solves_gives_nulls(tmp_path: Path) -> None:
 def test_extra_fields_cannot_replace_contract_fields() -> None:
     with pytest.raises(ValueError, match="success"):
         build_results(flown(1), "x", "lockstep", extra={"success": True})
+
+
+def test_summary_says_which_drone_was_lost_and_when() -> None:
+    from rich.console import Console
+
+    from coordinator.summary import print_summary
+
+    drones = [DroneSpec("cf1", (0, 0, 1), (0, 2, 1)), DroneSpec("cf2", (1, 0, 1), (1, 2, 1))]
+    sim = Simulator(AnalyticWorld(lo=(-5, -5, 0), hi=(5, 5, 3)), drones, time_limit_s=6.0)
+    for d in drones:
+        sim.set_plan(d.id, plan_to(d.start, d.goal, 0.0))
+    sim.run_plans(5)
+    sim.remove("cf2")  # its agent died at 0.5 s; it flies on to its plan's end but no longer arrives
+    while not sim.done:
+        sim.step()
+    r = build_results(sim.summary(), "two", "lockstep")
+    r["agents_lost_detail"] = {"cf2": {"t": 0.5, "reason": "liveliness lost"}}
+    console = Console(record=True, width=120)
+    print_summary(r, console)
+    text = console.export_text()
+    assert not r["success"] and r["per_drone"]["cf2"]["removed_at_s"] == pytest.approx(0.5)
+    assert "liveliness lost at 0.50 s, not at goal" in text
+    assert "cf1" not in text  # cf1 arrived: no line of its own
