@@ -41,3 +41,20 @@ def test_flown_plan_survives_pruning_and_takes_a_late_delivery() -> None:
     info.plans[7] = plan(7)  # delivered late
     info.plans[9] = plan(9)  # newer than anything accepted: not flown
     assert info.flown_plan().tick == 7  # type: ignore[union-attr]
+
+
+def test_realtime_replan_phases_spread_the_swarm_over_the_period() -> None:
+    from types import SimpleNamespace
+
+    from agent.process import Agent
+
+    ids = [f"cf{i}" for i in range(1, 11)]
+
+    def phase(me: str, peers: tuple[str, ...] | None) -> float:
+        return Agent.replan_phase(SimpleNamespace(opts=SimpleNamespace(peers=peers), id=me), 0.1)  # type: ignore[arg-type]
+
+    got = sorted(phase(i, tuple(ids)) for i in ids)
+    np.testing.assert_allclose(got, 0.01 * np.arange(10), atol=1e-12)  # evenly, one each
+    hashed = [phase(i, None) for i in ids]  # without --peers: a hash of the id, still in [0, period)
+    assert all(0.0 <= h < 0.1 for h in hashed) and len(set(hashed)) > 5
+    assert phase("cf3", ("cf1", "cf2")) == 0.1 * 2 / 3  # not among its peers: placed after them
