@@ -261,9 +261,10 @@ class _NeighbourInfo:
         """The newest plan known of a tick the sim accepted: what the sim flies it along until a newer one
         is accepted (lockstep; under injected faults the accepted one may not have been delivered yet)."""
         best = self.flown
-        for t, m in self.plans.items():
-            if t <= self.accepted_tick and (best is None or best.tick is None or t > best.tick):
-                best = m
+        best_tick = -1 if best is None or best.tick is None else best.tick
+        for t, m in self.plans.items():  # (keyed by tick)
+            if best_tick < t <= self.accepted_tick:
+                best, best_tick = m, t
         self.flown = best
         return best
 
@@ -702,6 +703,18 @@ class Agent:
             self._stale(j, info, t, last, why)
         return traj
 
+    def _renewed(
+        self, j: str, info: _NeighbourInfo, t: float, last: PlanMsg, trajectory_cls: Any
+    ) -> Trajectory:
+        """``j`` still plans: predicted by its freshest plan ``last``, stale (an event, once) while that is
+        older than ``stale_after_s``, back when it is not (faults: `_neighbours_faulty`; realtime)."""
+        age = t - last.t0
+        if age > self.opts.stale_after_s + 1e-9:
+            self._stale(j, info, t, last, f"age {age:.3f} s")
+        else:
+            self._fresh(j, info, t)
+        return trajectory_cls(last.coeffs, last.t0, last.horizon)
+
     def _stale(self, j: str, info: _NeighbourInfo, t: float, last: PlanMsg, why: str) -> None:
         """``j``'s freshest plan is older than ``stale_after_s``: announced once; the caller still uses it."""
         if not info.stale:
@@ -738,14 +751,9 @@ class Agent:
                 continue
             if last is None:
                 continue
-            age = t - last.t0
-            if age > self.opts.stale_after_s + 1e-9:
-                self._stale(j, info, t, last, f"age {age:.3f} s")
-            else:
-                self._fresh(j, info, t)
             if last.tick != k - 1:
                 self.count("delayed_plans_used")
-            out.append(neighbour_cls(j, trajectory_cls(last.coeffs, last.t0, last.horizon)))
+            out.append(neighbour_cls(j, self._renewed(j, info, t, last, trajectory_cls)))
         return out
 
     # ---------------------------------------------------------------- realtime
@@ -854,14 +862,8 @@ class Agent:
                 if held is not None:
                     neighbours.append(Neighbour(j, held))
                 continue
-            if last is None:
-                continue
-            age = sim_now - last.t0
-            if age > self.opts.stale_after_s:
-                self._stale(j, info, sim_now, last, f"age {age:.3f} s")
-            else:
-                self._fresh(j, info, sim_now)
-            neighbours.append(Neighbour(j, Trajectory(last.coeffs, last.t0, last.horizon)))
+            if last is not None:
+                neighbours.append(Neighbour(j, self._renewed(j, info, sim_now, last, Trajectory)))
         wait_ms = 1000.0 * (time.perf_counter() - w0)
         plan = self.core.step(start, neighbours)
         self._publish_plan(plan, self.ticks)

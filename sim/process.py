@@ -415,9 +415,7 @@ class SimProcess:
         """Apply, per drone, the newest received plan whose t0 falls before the end of this step."""
         sim = self.sim
         horizon_end = sim.t + h + 1e-9
-        for d in self.ids:
-            if d in self.lost and not self.pending[d]:
-                continue
+        for d in self.ids:  # lost drones too: a plan received before the death still flies
             queue_d = self.pending[d]
             if queue_d:
                 due = [m for m in queue_d if m.t0 <= horizon_end]
